@@ -1,0 +1,29 @@
+# Set-up on a fresh machine: `make demo` then `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# CPU build of torch first (a bare requirement would pull a CUDA build).
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[predict,fusion,stats,c3d,test,bench]'
+	touch $(STAMP)
+
+demo: install
+	$(BIN)/imukin demo
+
+test: install
+	$(BIN)/python -m pytest
+
+bench: install
+	$(BIN)/python benchmarks/bench_ik.py
+
+clean:
+	rm -rf $(VENV) imukin-demo
