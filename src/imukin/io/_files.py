@@ -6,6 +6,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from imukin.errors import InputError
 
 
@@ -44,3 +46,85 @@ def read_text(path: str | os.PathLike) -> str:
             return path.read_text(encoding="latin-1")
         except Exception:  # pragma: no cover - latin-1 decodes anything
             raise InputError(f"not a text file ({exc.reason})", path=path) from None
+
+
+# --- delimited numeric text, shared by the IMU readers -------------------------------------------
+
+def detect_delimiter(label_line: str) -> str | None:
+    """The delimiter of a label row: tab, ';' or ',' (in that preference), else None for whitespace."""
+    for d in ("\t", ";", ","):
+        if d in label_line:
+            return d
+    return None
+
+
+def split_cells(line: str, delim: str | None) -> list[str]:
+    return line.split(delim) if delim is not None else line.split()
+
+
+def split_rows(lines: list[str], start: int, delim: str | None, ncol: int, path, *,
+               skip_prefix: str | None = None, what: str = "the label row",
+               hint: str | None = None) -> tuple[list[list[str]], list[int]]:
+    """Data rows ``lines[start:]`` (blank lines skipped) split into ``ncol`` cells each.
+
+    Returns (rows, 1-based line numbers). A row with another cell count is an
+    InputError naming its line (a truncated row, or another delimiter).
+    """
+    rows: list[list[str]] = []
+    linenos: list[int] = []
+    for j in range(start, len(lines)):
+        raw = lines[j]
+        if not raw.strip() or (skip_prefix is not None and raw.lstrip().startswith(skip_prefix)):
+            continue
+        rows.append(split_cells(raw, delim))
+        linenos.append(j + 1)
+    lens = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
+    bad = np.flatnonzero(lens != ncol)
+    if bad.size:
+        k = int(bad[0])
+        name = {"\t": "tab", ";": "';'", ",": "','", None: "whitespace"}[delim]
+        more = f" ({bad.size} such rows)" if bad.size > 1 else ""
+        raise InputError(f"row has {lens[k]} {name}-separated cells, {what} has {ncol}{more}", path=path,
+                         line=linenos[k],
+                         hint=hint or ("the file may be truncated or mix delimiters; fix or remove the row"))
+    return rows, linenos
+
+
+_NAN_TEXT = ("nan", "-nan", "+nan", "nan(ind)", "-nan(ind)")
+
+
+def parse_columns(rows: list[list[str]], linenos: list[int], cols: list[int], labels: list[str],
+                  path) -> tuple[np.ndarray, np.ndarray]:
+    """Numbers of columns ``cols`` of split ``rows`` -> (values (N, len(cols)) float, missing (N, len(cols)) bool).
+
+    Blank cells and NaN text give NaN (``missing`` True); any other text (and
+    inf) is an InputError naming the file, line and column.
+    """
+    n, k = len(rows), len(cols)
+    if n == 0 or k == 0:
+        return np.empty((n, k)), np.zeros((n, k), dtype=bool)
+    flat = [r[c] or "nan" for r in rows for c in cols]
+    try:  # fast path: every cell is a plain number, 'nan' or empty
+        vals = np.fromiter(map(float, flat), dtype=float, count=n * k).reshape(n, k)
+        ok = not np.isinf(vals).any()
+    except ValueError:
+        ok = False
+    if not ok:
+        vals = np.empty(n * k)
+        for m, cell in enumerate(flat):
+            s = cell.strip()
+            if s == "" or s.lower() in _NAN_TEXT:
+                vals[m] = np.nan
+                continue
+            try:
+                v = float(s)
+            except ValueError:
+                v = np.inf
+            if np.isinf(v):
+                i, j = divmod(m, k)
+                raise InputError(f"column '{labels[cols[j]]}': '{s}' is not a number", path=path,
+                                 line=linenos[i],
+                                 hint="numeric cells must hold a number, be blank or 'NaN'")
+            vals[m] = v
+        vals = vals.reshape(n, k)
+    return vals, np.isnan(vals)

@@ -1,0 +1,261 @@
+"""Orientation-based inverse kinematics on an OpenSim model (OpenSense's problem, solved exactly).
+
+For each frame, minimise C(q) = sum_i w_i a_i^2 / (2 sum_i w_i), a_i the angle
+between model sensor frame i and its measured orientation (OpenSense's IMU IK
+cost); NaN measurements are skipped; clamped ranges are bounds; locked
+coordinates stay at their default; coupled coordinates follow their
+constraint; translations are locked as in OpenSense. Coordinates that move no
+sensor are reported as unobserved and held (see :class:`IKSettings`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from imukin.errors import InputError
+from imukin.io.table import MotionTable
+from imukin.ik import kernels
+from imukin.model.osim import OP_ROT, Model
+from imukin.rotation import quat_to_matrix
+
+__all__ = ["IKSettings", "IKResult", "OrientationIK", "StreamingIK", "solve_orientation_ik"]
+
+
+@dataclass
+class IKSettings:
+    """Solver settings.
+
+    max_iterations: LM iterations per frame; tolerance_rad: step size [rad] at
+    which a frame has converged; unobserved: value of coordinates no sensor
+    depends on: "default" (the model's default value) or "range_center" (the
+    middle of a clamped range, where OpenSense's interior-point solver drifts
+    them); lock_translations: hold translational coordinates at their
+    defaults (OpenSense does).
+    """
+
+    max_iterations: int = 100
+    tolerance_rad: float = 1e-8
+    unobserved: str = "default"
+    lock_translations: bool = True
+
+    def __post_init__(self):
+        if self.unobserved not in ("default", "range_center"):
+            raise InputError(f"IKSettings.unobserved must be 'default' or 'range_center', not {self.unobserved!r}")
+        if self.max_iterations < 1:
+            raise InputError("IKSettings.max_iterations must be >= 1")
+
+
+@dataclass
+class IKResult:
+    """IK output. q: (N, n_coord) in rad / m (all model coordinates, model order);
+    errors_rad: (N, S) sensor orientation errors (NaN where no measurement);
+    cost: (N,) OpenSense cost at the solution; iterations: (N,)."""
+
+    time_s: np.ndarray
+    q: np.ndarray
+    coordinate_names: list[str]
+    rotational: np.ndarray
+    sensor_names: list[str]
+    errors_rad: np.ndarray
+    cost: np.ndarray
+    iterations: np.ndarray
+    free: list[str]
+    unobserved: list[str] = field(default_factory=list)
+
+    def to_motion(self, name: str = "ik") -> MotionTable:
+        """Coordinates as a .mot table: every rotational coordinate (coupled ones too) in degrees."""
+        vals = self.q.copy()
+        vals[:, self.rotational] = np.degrees(vals[:, self.rotational])
+        return MotionTable(self.time_s.copy(), list(self.coordinate_names), vals, in_degrees=True, name=name)
+
+    def errors_table(self) -> MotionTable:
+        """Per-sensor orientation errors [rad], OpenSense's ``_orientationErrors.sto`` layout."""
+        return MotionTable(self.time_s.copy(), list(self.sensor_names), self.errors_rad.copy(), in_degrees=False,
+                           name="OrientationErrors")
+
+    def coordinate(self, name: str, degrees: bool = True) -> np.ndarray:
+        k = self.coordinate_names.index(name)
+        v = self.q[:, k]
+        return np.degrees(v) if degrees and self.rotational[k] else v.copy()
+
+
+def _as_matrices(orientations: np.ndarray, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    o = np.asarray(orientations, dtype=float)
+    if o.ndim == 3 and o.shape[-1] == 4:
+        R = quat_to_matrix(o)
+    elif o.ndim == 4 and o.shape[-2:] == (3, 3):
+        R = o
+    else:
+        raise InputError(f"orientations must be (N, S, 4) quaternions or (N, S, 3, 3) matrices, got {o.shape}")
+    if R.shape[1] != len(names):
+        raise InputError(f"orientations have {R.shape[1]} sensors, {len(names)} names given")
+    valid = np.all(np.isfinite(R), axis=(2, 3))
+    R = np.where(valid[..., None, None], R, np.eye(3))
+    return np.ascontiguousarray(R), valid
+
+
+class OrientationIK:
+    """Orientation IK for one model and a fixed set of sensors (frames of the model).
+
+    ``OrientationIK(model, ["pelvis_imu", ...], weights={"pelvis_imu": 1.0})``;
+    ``.solve(time_s, orientations)`` for a trial (sensor-to-ground quaternions
+    (N, S, 4) already in the model's ground frame).
+    """
+
+    def __init__(self, model: Model, sensor_names: list[str], weights: dict[str, float] | None = None,
+                 settings: IKSettings | None = None):
+        self.model = model
+        self.settings = settings or IKSettings()
+        self.sensor_names = list(sensor_names)
+        if not self.sensor_names:
+            raise InputError("no sensors to track")
+        missing = [s for s in self.sensor_names if not model.has_frame(s)]
+        if missing:
+            raise InputError(f"the model has no frame for sensor(s) {', '.join(missing)}", path=model.source,
+                             hint="calibrate the model first (it adds <body>_imu frames) or rename the data columns")
+        weights = weights or {}
+        unknown = set(weights) - set(self.sensor_names)
+        self.weights = np.array([float(weights.get(s, 1.0)) for s in self.sensor_names])
+        if np.any(self.weights < 0) or not np.all(np.isfinite(self.weights)):
+            raise InputError("orientation weights must be finite and >= 0")
+        self.ignored_weights = sorted(unknown)
+        cm = model.compiled()
+        self.cm = cm
+        self.sens_node = np.array([model.frame_index(s) for s in self.sensor_names], dtype=np.int64)
+        chains = []
+        active = set()
+        for n in self.sens_node:
+            chain = []
+            i = int(n)
+            while i >= 0:
+                chain.append(i)
+                active.add(i)
+                i = int(model.nodes[i].parent)
+            chains.append(chain[::-1])
+        self.active = np.array(sorted(active), dtype=np.int64)
+        ops = [[o for node in ch for o in range(cm.node_op0[node], cm.node_op1[node]) if cm.op_kind[o] == OP_ROT]
+               for ch in chains]
+        L = max([len(o) for o in ops] + [1])
+        self.sens_ops = -np.ones((len(ops), L), dtype=np.int64)
+        for s, o in enumerate(ops):
+            self.sens_ops[s, :len(o)] = o
+        # which coordinates move a sensor (directly or through a coupler)
+        direct = {int(cm.op_coord[o]) for row in ops for o in row}
+        observed = set(direct)
+        changed = True
+        while changed:
+            changed = False
+            for dep, ind in zip(cm.cp_dep, cm.cp_ind):
+                if int(dep) in observed and int(ind) not in observed:
+                    observed.add(int(ind))
+                    changed = True
+        dependent = model.dependent
+        free, lb, ub = [], [], []
+        self.unobserved = []
+        q0 = model.default_q.copy()
+        for i, c in enumerate(model.coordinates):
+            if dependent[i] or c.locked:
+                continue
+            if self.settings.lock_translations and c.motion_type == "translational":
+                continue
+            if i not in observed:
+                self.unobserved.append(c.name)
+                if self.settings.unobserved == "range_center" and c.clamped and np.all(np.isfinite(c.range)):
+                    q0[i] = 0.5 * (c.range[0] + c.range[1])
+                continue
+            free.append(i)
+            lb.append(c.range[0] if c.clamped else -np.inf)
+            ub.append(c.range[1] if c.clamped else np.inf)
+        self.free = np.array(free, dtype=np.int64)
+        self.lb = np.array(lb, dtype=float)
+        self.ub = np.array(ub, dtype=float)
+        self.q_start = model.complete(q0)
+        self.rotational = np.array([c.motion_type == "rotational" for c in model.coordinates])
+        for cp in model.couplers:  # a coupled coordinate is shown in the unit of its independent
+            self.rotational[cp.dependent] = self.rotational[cp.independent] or self.rotational[cp.dependent]
+
+    def _args(self):
+        cm = self.cm
+        return (self.sens_node, self.sens_ops, self.active, cm.node_parent, cm.node_op0, cm.node_op1, cm.op_kind,
+                cm.op_axis, cm.op_R, cm.op_coord, cm.op_fn, cm.fn_bp0, cm.fn_nbp, cm.fn_bp, cm.fn_row0, cm.fn_coefs,
+                cm.fn_orig, cm.cp_dep, cm.cp_ind, cm.cp_fn, cm.cp_scale)
+
+    def solve(self, time_s: np.ndarray, orientations: np.ndarray, q0: np.ndarray | None = None,
+              progress=None) -> IKResult:
+        """Solve every frame in order, each warm-started from the previous one.
+
+        time_s (N,); orientations (N, S, 4) quaternions or (N, S, 3, 3) matrices,
+        sensor-to-ground in the model's ground frame; q0 (n_coord,) start of the
+        first frame (default: the model's default pose). ``progress(done, total)``
+        is called between chunks of frames.
+        """
+        time_s = np.asarray(time_s, dtype=float)
+        Rm, valid = _as_matrices(orientations, self.sensor_names)
+        N = Rm.shape[0]
+        if time_s.shape[0] != N:
+            raise InputError(f"time has {time_s.shape[0]} rows, orientations {N}")
+        q = self.q_start.copy() if q0 is None else np.asarray(q0, dtype=float).copy()
+        n = self.cm.n_coord
+        q_out = np.empty((N, n))
+        ang = np.full((N, len(self.sensor_names)), np.nan)
+        cost = np.full(N, np.nan)
+        its = np.zeros(N, dtype=np.int64)
+        chunk = max(1, min(N, 500)) if progress else max(N, 1)
+        st = self.settings
+        for a in range(0, N, chunk):
+            b = min(N, a + chunk)
+            kernels.solve_sequence(q, self.free, self.lb, self.ub, Rm[a:b], valid[a:b], self.weights, *self._args(),
+                                   st.max_iterations, st.tolerance_rad, q_out[a:b], ang[a:b], cost[a:b], its[a:b])
+            q = q_out[b - 1].copy()
+            if progress:
+                progress(b, N)
+        return IKResult(time_s, q_out, self.model.coordinate_names, self.rotational.copy(), list(self.sensor_names),
+                        ang, cost, its, [self.model.coordinates[i].name for i in self.free], list(self.unobserved))
+
+    def cost(self, q: np.ndarray, orientations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """OpenSense cost (N,) and sensor errors (N, S) of given poses q (N, n_coord)."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        Rm, valid = _as_matrices(orientations, self.sensor_names)
+        Rs, _ = self.model.forward_kinematics(self.model.complete(q), self.sensor_names)
+        E = np.einsum("nsij,nskj->nsik", Rs, Rm)
+        tr = np.clip((np.trace(E, axis1=2, axis2=3) - 1) / 2, -1, 1)
+        from imukin.rotation import rotation_angle
+        a = rotation_angle(E)
+        a = np.where(valid, a, np.nan)
+        w = np.where(valid, self.weights, 0.0)
+        c = np.nansum(w * a**2, axis=1) / (2 * w.sum(axis=1))
+        del tr
+        return c, a
+
+    def streaming(self, q0: np.ndarray | None = None) -> "StreamingIK":
+        return StreamingIK(self, q0)
+
+
+class StreamingIK:
+    """One frame at a time, warm-started from the last: ``update(quats (S,4)) -> q (n_coord,)``."""
+
+    def __init__(self, ik: OrientationIK, q0: np.ndarray | None = None):
+        self.ik = ik
+        self.q = ik.q_start.copy() if q0 is None else np.asarray(q0, float).copy()
+        self._args = ik._args()
+        self.errors_rad = np.full(len(ik.sensor_names), np.nan)
+        self.cost = np.nan
+        self.iterations = 0
+
+    def update(self, quats: np.ndarray) -> np.ndarray:
+        quats = np.asarray(quats, dtype=float)
+        if quats.shape != (len(self.ik.sensor_names), 4):
+            raise InputError(f"update() takes ({len(self.ik.sensor_names)}, 4) quaternions, got {quats.shape}")
+        Rm, valid = _as_matrices(quats[None], self.ik.sensor_names)
+        st = self.ik.settings
+        self.cost, self.iterations = kernels.solve_frame(
+            self.q, self.ik.free, self.ik.lb, self.ik.ub, Rm[0], valid[0], self.ik.weights, *self._args,
+            st.max_iterations, st.tolerance_rad, self.errors_rad)
+        return self.q.copy()
+
+
+def solve_orientation_ik(model: Model, time_s, orientations, sensor_names, weights=None, settings=None) -> IKResult:
+    """Functional form of ``OrientationIK(model, sensor_names, weights, settings).solve(time_s, orientations)``."""
+    return OrientationIK(model, sensor_names, weights, settings).solve(time_s, orientations)
