@@ -1,5 +1,10 @@
 """Sensor-to-segment calibration (static pose, OpenSense IMUPlacer semantics, heading)."""
 
-from imukin.calibration.placer import CalibrationSettings, Calibration, calibrate, heading_rotation, average_quaternions
+from imukin.calibration.placer import (CalibrationSettings, Calibration, calibrate, heading_rotation,
+                                      average_quaternions, apply_calibration)
 
-__all__ = ["CalibrationSettings", "Calibration", "calibrate", "heading_rotation", "average_quaternions"]
+__all__ = ["CalibrationSettings", "Calibration", "calibrate", "heading_rotation", "average_quaternions",
+           "apply_calibration"]
+from imukin.calibration.heading import HeadingRefinement, refine_heading  # noqa: E402
+
+__all__ += ["HeadingRefinement", "refine_heading"]

@@ -130,8 +130,10 @@ def _rot_y(a: float) -> np.ndarray:
 
 
 def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | None = None,
-              sensors: list[str] | None = None) -> Calibration:
-    """Compute the sensor-to-segment rotations of ``sensors`` (default: every column named ``<body>_imu``)."""
+              sensors: list[str] | None = None, heading_rad: float | None = None) -> Calibration:
+    """Compute the sensor-to-segment rotations of ``sensors`` (default: every column of the table).
+
+    ``heading_rad`` imposes the heading angle (used by :func:`refine_heading`)."""
     st = settings or CalibrationSettings()
     names = sensors or table.names
     body_of = {}
@@ -169,7 +171,7 @@ def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | Non
             dev = quat_angle(quat_mul(quat_conj(qm[None]), qw[np.all(np.isfinite(qw), axis=1)]))
             motion[s] = float(np.degrees(dev.max()))
             if motion[s] > st.still_threshold_deg:
-                notes.append(f"warning: {s} moved up to {motion[s]:.1f} deg inside the static window; "
+                notes.append(f"{s} moved up to {motion[s]:.1f} deg inside the static window; "
                              "the subject was probably not still")
                 warnings.warn(notes[-1], stacklevel=2)
         qs[s] = qm
@@ -186,11 +188,19 @@ def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | Non
             raise InputError(f"base IMU '{st.base_imu}' names no body of the model")
         heading, tilt = heading_rotation(Rg[st.base_imu], st.base_heading_axis, Rbody[base_body][:, 0], st.heading)
         if st.heading == "opensense" and tilt > 10.0:
-            notes.append(f"warning: base IMU heading axis is {tilt:.1f} deg from horizontal; OpenSense's 3-D heading "
+            notes.append(f"base IMU heading axis is {tilt:.1f} deg from horizontal; OpenSense's 3-D heading "
                          f"angle is then off by up to {abs(np.degrees(heading) - np.degrees(heading_rotation(Rg[st.base_imu], st.base_heading_axis, Rbody[base_body][:, 0], 'horizontal')[0])):.1f} deg "
                          "(use --horizontal-heading)")
             warnings.warn(notes[-1], stacklevel=2)
+    if heading_rad is not None:
+        heading = float(heading_rad)
     R_h = _rot_y(heading)
     R_bs = {s: Rbody[body_of[s]].T @ R_h @ Rg[s] for s in names}
     return Calibration(body_of, R_bs, heading, R_h @ R_so, tuple(st.sensor_to_opensim_rad), st.heading,
                        st.base_imu, st.base_heading_axis, tilt, motion, notes)
+
+
+def apply_calibration(model: Model, calibration: Calibration) -> Model:
+    """The model with the calibrated ``<body>_imu`` frames (at each body's mass centre, as IMUPlacer)."""
+    return model.with_sensor_frames({s: (calibration.body_of[s], R, model.bodies[calibration.body_of[s]])
+                                     for s, R in calibration.R_body_sensor.items()})

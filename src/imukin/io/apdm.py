@@ -74,7 +74,7 @@ def _rate_from_meta(meta, path, lines):
 
 def _load(path: Path, rate_hz):
     """-> (time as in the file (N,), rate or None, header rate or None, sensors, source)."""
-    text = read_text(path)
+    text = read_text(path).lstrip("\ufeff")
     lines = text.splitlines()
     hi, meta = _header_lines(lines, path)
     labels = [c.strip() for c in lines[hi].split(",")]

@@ -76,7 +76,7 @@ def uniform_rate(t: np.ndarray, tol: float = 0.01) -> float | None:
 
 def _load(path: Path, rate_hz):
     """-> (time (N,), rate or None, sensors, source)."""
-    lines = read_text(path).splitlines()
+    lines = read_text(path).lstrip("\ufeff").splitlines()
     header: dict[str, str] = {}
     hi = None
     header_line: dict[str, int] = {}

@@ -77,10 +77,7 @@ def _runs(bad: np.ndarray) -> tuple[int, int]:
 
 
 def _imu_report(path, fmt, time_s, rate, sensors: dict[str, SensorData], notes, duration=None) -> InspectReport:
-    n = next((getattr(s, c).shape[0] for s in sensors.values() for c in s.channels()),
-             0 if time_s is None else len(time_s))
-    if time_s is not None:
-        n = len(time_s)
+    n = len(time_s)
     channels, nans, gaps = {}, {}, {}
     for name, s in sensors.items():
         channels[name] = s.channels()
@@ -111,7 +108,7 @@ def _sto_datatype(path: Path) -> str:
 
 
 def _is_xsens_text(path: Path) -> bool:
-    head = read_text(path)[:4000].lower()
+    head = read_text(path)[:4000].lstrip("\ufeff").lower()
     return head.lstrip().startswith("//") or any(k in head for k in ("packetcounter", "acc_x", "quat_q0",
                                                                      "mat[1][1]", "gyr_x"))
 
@@ -188,7 +185,7 @@ def _inspect(path: Path, rate_hz) -> InspectReport:
             if src.get("rate_from") == "time column":
                 notes.append("rate derived from the time column")
             return _imu_report(path, "imukin csv", t, rate, sensors, notes, float(t[-1] - t[0]))
-    if ext in (".txt", "") and _is_xsens_text(path):
+    if ext in (".txt", ".csv", "") and _is_xsens_text(path):
         from imukin.io import xsens
         files = [path]
         rel, rate, sensors, src = xsens._load(files, xsens._names_of(files, None), rate_hz)

@@ -66,7 +66,7 @@ class _XsensFile:
 
 
 def _parse_file(path: Path) -> _XsensFile:
-    text = read_text(path)
+    text = read_text(path).lstrip("\ufeff")
     lines = text.splitlines()
     header: dict = {}
     rate = None
@@ -259,16 +259,22 @@ def _align(files: list[_XsensFile]) -> tuple[np.ndarray | None, list[np.ndarray]
             ng = int(m - keep.sum())
             if ng:
                 gaps[f.path.name] = ng
+        span = f"{start % 65536}-{end % 65536}"
         if dropped:
             per = ", ".join(f"{k}: {v}" for k, v in dropped.items())
-            warnings.warn(f"aligned {len(files)} files on PacketCounter {start}-{end} ({m} rows); rows outside "
+            warnings.warn(f"aligned {len(files)} files on PacketCounter {span} ({m} rows); rows outside "
                           f"the common span dropped: {per}", stacklevel=4)
         for name, ng in gaps.items():
-            warnings.warn(f"{name}: {ng} packets missing inside PacketCounter {start}-{end} (dropped packets); "
+            warnings.warn(f"{name}: {ng} packets missing inside PacketCounter {span} (dropped packets); "
                           "kept as NaN rows, not interpolated", stacklevel=4)
         info.update(packet_counter=(start % 65536, end % 65536), rows_dropped=dropped, packets_missing=gaps)
         return np.arange(start, end + 1), index, info
     lens = [len(next(iter(f.groups.values()))) for f in files]
+    with_counter = [f.path.name for f in files if f.counter is not None]
+    if with_counter and len(set(lens)) == 1:
+        without = [f.path.name for f in files if f.counter is None]
+        warnings.warn(f"{', '.join(without)} lack(s) a PacketCounter column; files matched row by row "
+                      "(equal lengths), not by packet", stacklevel=4)
     if len(set(lens)) > 1:
         per = ", ".join(f"{f.path.name}: {n}" for f, n in zip(files, lens))
         raise InputError(f"files have different numbers of rows ({per}) and no PacketCounter column to align "
@@ -328,6 +334,7 @@ def _files_of(path_or_files) -> list[Path]:
 
 def _names_of(files: list[Path], names: dict | None) -> list[str]:
     out = []
+    used = set()
     for p in files:
         sid = p.stem.rsplit("_", 1)[-1]
         name = sid
@@ -335,8 +342,13 @@ def _names_of(files: list[Path], names: dict | None) -> list[str]:
             for key in (p.stem, p.name, sid, "_" + sid, str(p)):
                 if key in names:
                     name = names[key]
+                    used.add(key)
                     break
         out.append(str(name))
+    unused = [k for k in (names or {}) if k not in used]
+    if unused:
+        warnings.warn(f"names given for no file: {', '.join(map(str, unused))} (keys are file stems or sensor "
+                      "ids)", stacklevel=3)
     seen: dict[str, Path] = {}
     for p, n in zip(files, out):
         if n in seen:

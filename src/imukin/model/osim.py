@@ -213,6 +213,26 @@ class Model:
             Rs[i], ps[i] = R, p
         return np.stack([Rs[w] for w in want], axis=1), np.stack([ps[w] for w in want], axis=1)
 
+    def with_sensor_frames(self, frames: dict[str, tuple[str, np.ndarray, np.ndarray]]) -> "Model":
+        """A copy with frames {name: (body, R_body_frame (3,3), p_body_frame (3,))} added or replaced
+        (in memory, as IMUPlacer adds <body>_imu frames)."""
+        import copy
+        nodes = list(self.nodes)
+        for name, (body, R, p) in frames.items():
+            if body not in self.bodies:
+                raise ModelError(f"model '{self.name}' has no body '{body}' for frame '{name}'", path=self.source)
+            bidx = self._node_index[f"/bodyset/{body}"]
+            node = FrameNode(name, f"/bodyset/{body}/{name}", bidx,
+                             [Op(OP_FIXED, R=np.asarray(R, float), p=np.asarray(p, float))], "offset", body)
+            existing = [i for i, n in enumerate(nodes) if n.name == name and n.kind == "offset"]
+            if existing:
+                nodes[existing[0]] = node
+            else:
+                nodes.append(node)
+        out = copy.copy(self)
+        Model.__init__(out, self.name, self.coordinates, nodes, self.couplers, self.bodies, self.source, self.tree)
+        return out
+
     def compiled(self):
         """Flat arrays for the numba kernels (cached). See :mod:`imukin.ik.kernels`."""
         if self._compiled is None:

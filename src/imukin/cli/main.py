@@ -1,0 +1,202 @@
+"""The ``imukin`` command line. Every command ends with a short summary; errors are one line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from imukin.errors import ImukinError
+
+__all__ = ["main", "build_parser"]
+
+
+def _console():
+    from rich.console import Console
+    return Console(stderr=False, highlight=False, soft_wrap=True)
+
+
+def _progress(label: str):
+    """A rich progress bar as a ``progress(done, total)`` callback (a no-op when not a terminal)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    if not sys.stdout.isatty():
+        return None, None
+    p = Progress(TextColumn(label), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
+                 transient=True)
+    task = p.add_task(label, total=None)
+
+    def cb(done, total):
+        p.update(task, completed=done, total=total)
+    return p, cb
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def _floats3(v):
+    return tuple(float(x) for x in v) if v is not None else None
+
+
+def cmd_convert(a):
+    from imukin import io
+    from imukin.io import write_sto
+    mapping = io.read_xsens_mapping(a.mapping)
+    data_dir = Path(a.data_dir) if a.data_dir else Path(a.mapping).parent
+    table = io.read_xsens_trial(mapping, data_dir, rate_hz=a.rate)
+    write_sto(table, a.output, overwrite=a.overwrite)
+    return [f"{len(table.names)} sensors x {table.n_frames} frames at {table.rate_hz:g} Hz -> {a.output}"]
+
+
+def cmd_os_calibrate(a):
+    from imukin.workflow import opensense_calibrate
+    out = opensense_calibrate(a.setup, a.output, horizontal_heading=a.horizontal_heading, overwrite=a.overwrite)
+    return out.lines + [f"calibrated model -> {out.output}"]
+
+
+def cmd_os_ik(a):
+    from imukin.workflow import opensense_ik
+    prog, cb = _progress("IK")
+    with prog if prog else _null():
+        out = opensense_ik(a.setup, a.model, a.results_dir, overwrite=a.overwrite, progress=cb)
+    return out.lines + [f"joint angles -> {out.mot_path}", f"orientation errors -> {out.errors_path}"]
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+
+def cmd_inspect(a):
+    from imukin.io import inspect_file
+    rep = inspect_file(a.file, rate_hz=a.rate)
+    return rep.lines()
+
+
+def cmd_calibrate(a):
+    from imukin.workflow import native_calibrate
+    out = native_calibrate(a.model, a.orientations, a.output, base_imu=a.base_imu, base_heading=a.base_heading,
+                           sensor_to_opensim_deg=_floats3(a.sensor_to_opensim) or (0.0, 0.0, 0.0),
+                           static_window_s=a.static_window, heading="opensense" if a.opensense_heading else "horizontal",
+                           refine=not a.no_refine_heading, overwrite=a.overwrite, rate_hz=a.rate)
+    lines = list(out.lines)
+    if out.refinement is not None:
+        lines += out.refinement.report_lines()
+    return lines + [f"calibrated model -> {out.output}"]
+
+
+def cmd_ik(a):
+    from imukin.workflow import native_ik
+    prog, cb = _progress("IK")
+    with prog if prog else _null():
+        out = native_ik(a.model, a.orientations, a.output, sensor_to_opensim_deg=_floats3(a.sensor_to_opensim),
+                        time_s=a.time, overwrite=a.overwrite, progress=cb, rate_hz=a.rate)
+    return out.lines + [f"joint angles -> {out.mot_path}", f"orientation errors -> {out.errors_path}"]
+
+
+def cmd_run(a):
+    from imukin.config import run_config
+    return run_config(a.config, overwrite=a.overwrite)
+
+
+def cmd_demo(a):
+    from imukin.simulate.demo import run_demo
+    return run_demo(a.output, seed=a.seed)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="imukin", description="IMU recordings to joint angles (OpenSense-compatible).")
+    from imukin import __version__
+    p.add_argument("--version", action="version", version=f"imukin {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    os_ = sub.add_parser("opensense", help="drop-in replacements of OpenSense's tools (same setup files, same answers)")
+    oss = os_.add_subparsers(dest="tool", required=True)
+    c = oss.add_parser("convert", help="Xsens export + XsensDataReaderSettings XML -> orientations .sto")
+    c.add_argument("mapping")
+    c.add_argument("--data-dir")
+    c.add_argument("-o", "--output", required=True)
+    c.add_argument("--rate", type=float, help="sampling rate [Hz] when the files have no '// Update Rate' line")
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_convert)
+    c = oss.add_parser("calibrate", help="IMUPlacer setup -> calibrated .osim")
+    c.add_argument("setup")
+    c.add_argument("-o", "--output")
+    c.add_argument("--horizontal-heading", action="store_true",
+                   help="heading from the horizontal projection of the base IMU axis (correct when it is tilted)")
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_os_calibrate)
+    c = oss.add_parser("ik", help="IMUInverseKinematicsTool setup -> .mot and _orientationErrors.sto")
+    c.add_argument("setup")
+    c.add_argument("--model")
+    c.add_argument("--results-dir")
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_os_ik)
+
+    c = sub.add_parser("inspect", help="what a reader finds in a file: sensors, rate, channels, rows, NaNs, gaps")
+    c.add_argument("file")
+    c.add_argument("--rate", type=float)
+    c.set_defaults(func=cmd_inspect)
+
+    c = sub.add_parser("calibrate", help="static-pose calibration with correct (horizontal, refined) heading")
+    c.add_argument("--model", required=True)
+    c.add_argument("--orientations", required=True)
+    c.add_argument("--base-imu")
+    c.add_argument("--base-heading", default="z", choices=["x", "-x", "y", "-y", "z", "-z"])
+    c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"), help="degrees")
+    c.add_argument("--static-window", nargs=2, type=float, metavar=("T0", "T1"))
+    c.add_argument("--no-refine-heading", action="store_true")
+    c.add_argument("--opensense-heading", action="store_true", help="OpenSense's 3-D heading angle")
+    c.add_argument("--rate", type=float)
+    c.add_argument("-o", "--output", required=True)
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_calibrate)
+
+    c = sub.add_parser("ik", help="orientation IK on a calibrated model")
+    c.add_argument("--model", required=True)
+    c.add_argument("--orientations", required=True)
+    c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"), help="degrees")
+    c.add_argument("--time", nargs=2, type=float, metavar=("T0", "T1"))
+    c.add_argument("--rate", type=float)
+    c.add_argument("-o", "--output", required=True)
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_ik)
+
+    c = sub.add_parser("run", help="the whole pipeline from one TOML file (docs/config.md)")
+    c.add_argument("config")
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("demo", help="simulate a subject and run the whole pipeline on it")
+    c.add_argument("-o", "--output", default="imukin-demo")
+    c.add_argument("--seed", type=int, default=1)
+    c.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    warnings.showwarning = _show_warning
+    t0 = time.perf_counter()
+    try:
+        lines = args.func(args)
+    except ImukinError as exc:
+        print(f"imukin: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("imukin: interrupted", file=sys.stderr)
+        return 130
+    con = _console()
+    for line in lines or []:
+        con.print(line, markup=False)
+    con.print(f"done in {time.perf_counter() - t0:.2f} s", markup=False)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,217 @@
+"""File-level workflows behind the CLI: OpenSense drop-ins and imukin's native commands.
+
+Each function takes paths, validates them, runs the stage and returns a typed
+result; the CLI only parses arguments and prints.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from imukin.calibration import (Calibration, CalibrationSettings, apply_calibration, calibrate, refine_heading)
+from imukin.errors import ConfigError, InputError
+from imukin.ik import IKResult, IKSettings, OrientationIK
+from imukin.io import read_mot, read_sto, write_mot, write_sto
+from imukin.io.setup import read_ik_setup, read_placer_setup
+from imukin.io.table import ImuTable
+from imukin.model import load_osim, read_calibration_record, write_calibrated_osim
+from imukin.rotation import quat_to_matrix, space_fixed_xyz
+
+__all__ = ["read_orientations", "CalibrateOutcome", "IKOutcome", "opensense_calibrate", "opensense_ik",
+           "native_calibrate", "native_ik", "ik_output_paths"]
+
+
+def read_orientations(path, rate_hz: float | None = None) -> ImuTable:
+    """Orientation table from a .sto, an Xsens export (file or folder), an APDM or imukin CSV."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError("orientation file not found", path=p)
+    if p.suffix.lower() == ".sto":
+        return read_sto(p)
+    from imukin import io
+    if p.is_dir() or p.suffix.lower() == ".txt":
+        return io.read_xsens(p, rate_hz=rate_hz)
+    if p.suffix.lower() == ".csv":
+        head = p.read_text(errors="replace")[:2000]
+        if "Sample Rate" in head or "/Orientation/" in head:
+            return io.read_apdm(p, rate_hz=rate_hz)
+        return io.read_csv(p, rate_hz=rate_hz)
+    raise InputError(f"unknown orientation file type '{p.suffix}'", path=p,
+                     hint="use an OpenSim quaternion .sto, an Xsens .txt export, an APDM .csv or imukin's CSV layout")
+
+
+@dataclass
+class CalibrateOutcome:
+    calibration: Calibration
+    output: Path
+    refinement: object | None = None
+    lines: list[str] = field(default_factory=list)
+
+
+@dataclass
+class IKOutcome:
+    result: IKResult
+    mot_path: Path
+    errors_path: Path
+    fps: float
+    lines: list[str] = field(default_factory=list)
+
+
+def _capture(fn, *a, **k):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        out = fn(*a, **k)
+    for w in rec:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return out
+
+
+def opensense_calibrate(setup_path, output=None, *, horizontal_heading=False, overwrite=False) -> CalibrateOutcome:
+    """``imukin opensense calibrate``: IMUPlacer from its setup file, OpenSense's result by default."""
+    st = read_placer_setup(setup_path)
+    if st.model_file is None:
+        raise ConfigError("<model_file> is empty", path=st.path)
+    if st.orientation_file is None:
+        raise ConfigError("<orientation_file_for_calibration> is empty", path=st.path)
+    model = load_osim(st.model_file)
+    table = read_orientations(st.orientation_file)
+    settings = CalibrationSettings(st.sensor_to_opensim_rad, st.base_imu_label, st.base_heading_axis,
+                                   heading="horizontal" if horizontal_heading else "opensense")
+    cal = calibrate(model, table, settings)
+    out = Path(output) if output else (st.output_model_file or st.model_file.with_name(st.model_file.stem + "_calibrated.osim"))
+    if output and not Path(output).is_absolute():
+        out = Path(output)
+    write_calibrated_osim(model, cal, out, overwrite=overwrite)
+    return CalibrateOutcome(cal, out, None, cal.report_lines())
+
+
+def ik_output_paths(results_dir: Path, orientations_file: Path) -> tuple[Path, Path]:
+    stem = orientations_file.stem
+    return results_dir / f"ik_{stem}.mot", results_dir / f"ik_{stem}_orientationErrors.sto"
+
+
+def _time_mask(t, time_range, path):
+    t0, t1 = time_range
+    mask = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+    if not mask.any():
+        raise ConfigError(f"time range {t0}-{t1} s holds no frames (data span {t[0]:.3f}-{t[-1]:.3f} s)", path=path)
+    return mask
+
+
+def _run_ik(model, table, sensors, R_data, mask, weights, settings, progress):
+    ik = OrientationIK(model, sensors, weights, settings)
+    R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
+    import time
+    t = time.perf_counter()
+    res = ik.solve(table.time_s[mask], R, progress=progress)
+    return res, mask.sum() / max(time.perf_counter() - t, 1e-9)
+
+
+def _model_sensors(model, table, path):
+    sensors = sorted((s for s in table.names if model.has_frame(s)), key=model.frame_index)  # model order, as OpenSense
+    skipped = [s for s in table.names if not model.has_frame(s)]
+    if not sensors:
+        raise InputError(f"none of the data's sensors ({', '.join(table.names)}) is a frame of the model",
+                         path=path, hint="calibrate the model with this data first")
+    return sensors, skipped
+
+
+def _write_ik(res: IKResult, mot, err, overwrite, header):
+    write_mot(res.to_motion(name=mot.stem), mot, overwrite=overwrite, extra_header=header)
+    write_mot(res.errors_table(), err, overwrite=overwrite)
+
+
+def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=False, progress=None) -> IKOutcome:
+    """``imukin opensense ik``: IMUInverseKinematicsTool from its setup file (missing time range = whole trial)."""
+    st = read_ik_setup(setup_path)
+    mpath = Path(model_path) if model_path else st.model_file
+    if mpath is None:
+        raise ConfigError("no model: <model_file> is empty and --model not given", path=st.path)
+    if st.orientations_file is None:
+        raise ConfigError("<orientations_file> is empty", path=st.path)
+    model = load_osim(mpath)
+    table = read_orientations(st.orientations_file)
+    sensors, skipped = _model_sensors(model, table, st.orientations_file)
+    mask = _time_mask(table.time_s, st.time_range, st.path)
+    res, fps = _run_ik(model, table, sensors, space_fixed_xyz(st.sensor_to_opensim_rad), mask, st.weights,
+                       IKSettings(unobserved="range_center"), progress)
+    rdir = Path(results_dir) if results_dir else st.results_directory
+    mot, err = ik_output_paths(rdir, st.orientations_file)
+    _write_ik(res, mot, err, overwrite, {"imukin_mode": "opensense"})
+    lines = [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s",
+             f"orientation error RMS {np.degrees(np.sqrt(np.nanmean(res.errors_rad**2))):.3f} deg, max "
+             f"{np.degrees(np.nanmax(res.errors_rad)):.3f} deg"]
+    if not st.time_range_given:
+        lines.append("no <time_range> in the setup: solved the whole trial (OpenSim 4.6 would stop at 2 s)")
+    if res.unobserved:
+        lines.append(f"unobserved (no sensor moves them; held at the middle of their range as OpenSense's solver "
+                     f"drifts them): {', '.join(res.unobserved)}")
+    if skipped:
+        lines.append(f"data columns without a model frame, ignored: {', '.join(skipped)}")
+    return IKOutcome(res, mot, err, fps, lines)
+
+
+def native_calibrate(model_path, orientations_path, output, *, base_imu=None, base_heading="z",
+                     sensor_to_opensim_deg=(0.0, 0.0, 0.0), static_window_s=None, heading="horizontal",
+                     refine=True, movement_s=None, overwrite=False, rate_hz=None) -> CalibrateOutcome:
+    """``imukin calibrate``: static-pose calibration with horizontal heading, refined on the movement."""
+    model = load_osim(model_path)
+    table = read_orientations(orientations_path, rate_hz)
+    sensors = [s for s in table.names if s.endswith("_imu") and s[:-4] in model.bodies]
+    if not sensors:
+        raise InputError("no data column is named <body>_imu for a body of the model", path=orientations_path,
+                         hint=f"columns: {', '.join(table.names)}")
+    settings = CalibrationSettings(tuple(np.radians(sensor_to_opensim_deg)), base_imu, base_heading, heading=heading,
+                                   static_window_s=tuple(static_window_s) if static_window_s else None)
+    ref = None
+    if base_imu and refine:
+        t = table.time_s
+        start = static_window_s[1] if static_window_s else t[0] + 1.0
+        if (t > start).sum() >= 10:
+            ref = refine_heading(model, table, settings, sensors, movement_s=movement_s)
+            cal = ref.calibration
+        else:
+            cal = calibrate(model, table, settings, sensors)
+            cal.notes.append("no movement after the static pose: heading not refined")
+    else:
+        cal = calibrate(model, table, settings, sensors)
+    write_calibrated_osim(model, cal, output, overwrite=overwrite)
+    lines = cal.report_lines()
+    return CalibrateOutcome(cal, Path(output), ref, lines)
+
+
+def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=None, time_s=None, overwrite=False,
+              weights=None, progress=None, rate_hz=None) -> IKOutcome:
+    """``imukin ik``: IK with the data rotation recorded by ``imukin calibrate`` (heading included)."""
+    model = load_osim(model_path)
+    rec = read_calibration_record(model_path)
+    table = read_orientations(orientations_path, rate_hz)
+    sensors, skipped = _model_sensors(model, table, orientations_path)
+    lines = []
+    if rec is not None:
+        R_data = np.asarray(rec["R_world_to_ground"], float)
+        if sensor_to_opensim_deg is not None and not np.allclose(np.radians(sensor_to_opensim_deg),
+                                                                 rec["sensor_to_opensim_rad"], atol=1e-6):
+            raise ConfigError(f"--sensor-to-opensim {tuple(sensor_to_opensim_deg)} deg differs from the "
+                              f"{tuple(np.degrees(rec['sensor_to_opensim_rad']).round(4))} deg the model was calibrated with",
+                              path=model_path, hint="omit the option, or recalibrate with the new rotation")
+        lines.append(f"data rotation from the calibration record (heading {np.degrees(rec['heading_rad']):+.2f} deg)")
+    else:
+        R_data = space_fixed_xyz(np.radians(sensor_to_opensim_deg or (0, 0, 0)))
+        lines.append("model has no imukin calibration record: data rotated by --sensor-to-opensim only (OpenSense)")
+    mask = _time_mask(table.time_s, time_s or (-np.inf, np.inf), orientations_path)
+    res, fps = _run_ik(model, table, sensors, R_data, mask, weights, IKSettings(), progress)
+    out = Path(output)
+    err = out.with_name(out.stem + "_orientationErrors.sto")
+    _write_ik(res, out, err, overwrite, {"imukin_mode": "native"})
+    lines += [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s",
+              f"orientation error RMS {np.degrees(np.sqrt(np.nanmean(res.errors_rad**2))):.3f} deg"]
+    if res.unobserved:
+        lines.append(f"unobserved (held at default): {', '.join(res.unobserved)}")
+    if skipped:
+        lines.append(f"data columns without a model frame, ignored: {', '.join(skipped)}")
+    return IKOutcome(res, out, err, fps, lines)
