@@ -44,7 +44,7 @@ def cmd_convert(a):
     from imukin import io
     from imukin.io import write_sto
     mapping = io.read_xsens_mapping(a.mapping)
-    data_dir = Path(a.data_dir) if a.data_dir else Path(a.mapping).parent
+    data_dir = Path(a.data_dir) if a.data_dir else (mapping.data_dir or Path(a.mapping).parent)
     table = io.read_xsens_trial(mapping, data_dir, rate_hz=a.rate)
     write_sto(table, a.output, overwrite=a.overwrite)
     return [f"{len(table.names)} sensors x {table.n_frames} frames at {table.rate_hz:g} Hz -> {a.output}"]

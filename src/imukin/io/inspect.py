@@ -166,7 +166,9 @@ def _inspect(path: Path, rate_hz) -> InspectReport:
             return InspectReport(str(path), "xsens mapping", list(mp.sensors.values()), mp.rate_hz,
                                  {v: [] for v in mp.sensors.values()}, 0, {}, {}, None, notes=notes)
         files, names = xsens._trial_files(mp, data_dir)
-        rel, rate, sensors, src = xsens._load(files, names, rate_hz if rate_hz is not None else mp.rate_hz)
+        rel, rate, sensors, src = xsens._load(files, names, rate_hz)
+        if rate is None:
+            rate = mp.rate_hz
         return _imu_report(path, f"xsens mapping (trial {mp.trial_prefix}, {len(files)} files)",
                            rel if rate is None else rel / rate, rate, sensors, notes)
     if ext == ".csv":

@@ -108,7 +108,7 @@ def _parse_file(path: Path) -> _XsensFile:
     for g, want in _GROUPS.items():
         have = [w for w in want if w in index]
         if have and len(have) != len(want):
-            missing = [labels_case(w) for w in want if w not in index]
+            missing = [_label_case(w) for w in want if w not in index]
             raise InputError(f"incomplete {_PRETTY[g]} columns: missing {', '.join(missing)}", path=path,
                              line=lineno, hint="export all columns of the group, or none of them")
         if have:
@@ -154,7 +154,7 @@ def _parse_file(path: Path) -> _XsensFile:
                       counter=counter, groups=groups, nan_cells=int(miss.sum()), label_line=lineno)
 
 
-def labels_case(key: str) -> str:
+def _label_case(key: str) -> str:
     """Display form of a lower-case column key ('acc_x' -> 'Acc_X', 'mat[1][2]' -> 'Mat[1][2]')."""
     if key.startswith("mat["):
         return "M" + key[1:]
@@ -473,14 +473,20 @@ def read_xsens_trial(mapping: XsensMapping | str | os.PathLike, data_dir=None,
     """Read the trial described by an XsensDataReaderSettings mapping (object or XML path).
 
     Columns are named by ``name_in_model`` in the XML's order. ``data_dir``
-    defaults to the mapping's data_folder; ``rate_hz`` to its sampling_rate
-    (the files' '// Update Rate' header is used when neither is given).
+    defaults to the mapping's data_folder. Rate: ``rate_hz``, else the files'
+    '// Update Rate' header, else the XML's sampling_rate, else InputError.
     """
     if not isinstance(mapping, XsensMapping):
         mapping = read_xsens_mapping(mapping)
     files, names = _trial_files(mapping, data_dir)
-    rate = rate_hz if rate_hz is not None else mapping.rate_hz
-    rel, rate, sensors, source = _load(files, names, rate)
+    rel, rate, sensors, source = _load(files, names, rate_hz)
+    if rate_hz is None and mapping.rate_hz is not None:
+        hdr = source["header_rate_hz"]
+        if hdr is None:
+            rate = mapping.rate_hz
+        elif abs(hdr - mapping.rate_hz) > 1e-9 * hdr:
+            warnings.warn(f"{mapping.path}: <sampling_rate> {mapping.rate_hz:g} Hz ignored: the files' "
+                          f"'// Update Rate' says {hdr:g} Hz (pass rate_hz=... to override)", stacklevel=2)
     if rate is None:
         raise InputError("no '// Update Rate' header and no rate given; pass rate_hz=... / --rate",
                          path=files[0])

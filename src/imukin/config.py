@@ -1,0 +1,95 @@
+"""``imukin run CONFIG.toml``: the whole pipeline from one TOML file.
+
+Schema (paths relative to the TOML file; every key is checked, unknown keys are errors)::
+
+    [trial]
+    model = "model.osim"                # OpenSim model (uncalibrated)
+    orientations = "orientations.sto"   # .sto, Xsens .txt/folder, APDM/imukin .csv
+    rate_hz = 100                       # only for files without a rate
+
+    [calibration]
+    base_imu = "pelvis_imu"             # omit for no heading correction
+    base_heading = "z"                  # x, -x, y, -y, z, -z
+    sensor_to_opensim_deg = [-90, 0, 0] # space-fixed X-Y-Z, degrees
+    static_window_s = [0.0, 1.0]        # omit: first sample (OpenSense)
+    heading = "horizontal"              # or "opensense"
+    refine_heading = true
+
+    [ik]
+    time_s = [0.0, 10.0]                # omit: whole trial
+
+    [output]
+    dir = "results"                     # created; an existing non-empty dir needs --overwrite
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from imukin.errors import ConfigError
+
+__all__ = ["SCHEMA", "load_config", "run_config"]
+
+SCHEMA = {
+    "trial": {"model": str, "orientations": str, "rate_hz": (int, float)},
+    "calibration": {"base_imu": str, "base_heading": str, "sensor_to_opensim_deg": list, "static_window_s": list,
+                    "heading": str, "refine_heading": bool},
+    "ik": {"time_s": list},
+    "output": {"dir": str},
+}
+REQUIRED = {"trial": ("model", "orientations")}
+
+
+def load_config(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("configuration file not found", path=path)
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML ({exc})", path=path) from None
+    for sec, body in cfg.items():
+        if sec not in SCHEMA:
+            raise ConfigError(f"unknown section [{sec}]", path=path, hint=f"sections: {', '.join(SCHEMA)}")
+        if not isinstance(body, dict):
+            raise ConfigError(f"'{sec}' must be a [section]", path=path)
+        for k, v in body.items():
+            if k not in SCHEMA[sec]:
+                raise ConfigError(f"unknown key '{k}' in [{sec}]", path=path, hint=f"keys: {', '.join(SCHEMA[sec])}")
+            if not isinstance(v, SCHEMA[sec][k]) or (isinstance(v, bool) and SCHEMA[sec][k] is not bool):
+                raise ConfigError(f"[{sec}] {k} = {v!r} has the wrong type", path=path)
+    for sec, keys in REQUIRED.items():
+        for k in keys:
+            if k not in cfg.get(sec, {}):
+                raise ConfigError(f"[{sec}] {k} is required", path=path)
+    for sec, k, n in (("calibration", "sensor_to_opensim_deg", 3), ("calibration", "static_window_s", 2),
+                      ("ik", "time_s", 2)):
+        v = cfg.get(sec, {}).get(k)
+        if v is not None and (len(v) != n or not all(isinstance(x, (int, float)) for x in v)):
+            raise ConfigError(f"[{sec}] {k} must be {n} numbers", path=path)
+    cfg["_base"] = path.parent
+    return cfg
+
+
+def run_config(path, *, overwrite: bool = False) -> list[str]:
+    from imukin.workflow import native_calibrate, native_ik
+    cfg = load_config(path)
+    base = cfg["_base"]
+    rel = lambda p: Path(p) if Path(p).is_absolute() else base / p  # noqa: E731
+    tr, cal, ik, out = cfg["trial"], cfg.get("calibration", {}), cfg.get("ik", {}), cfg.get("output", {})
+    odir = rel(out.get("dir", "results"))
+    if odir.exists() and any(odir.iterdir()) and not overwrite:
+        raise ConfigError("output directory exists and is not empty; earlier results are kept", path=odir,
+                          hint="set another [output] dir or pass --overwrite")
+    odir.mkdir(parents=True, exist_ok=True)
+    stem = Path(tr["orientations"]).stem
+    c = native_calibrate(rel(tr["model"]), rel(tr["orientations"]), odir / f"{Path(tr['model']).stem}_calibrated.osim",
+                         base_imu=cal.get("base_imu"), base_heading=cal.get("base_heading", "z"),
+                         sensor_to_opensim_deg=tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
+                         static_window_s=cal.get("static_window_s"), heading=cal.get("heading", "horizontal"),
+                         refine=cal.get("refine_heading", True), overwrite=overwrite, rate_hz=tr.get("rate_hz"))
+    k = native_ik(c.output, rel(tr["orientations"]), odir / f"ik_{stem}.mot", time_s=ik.get("time_s"),
+                  overwrite=overwrite, rate_hz=tr.get("rate_hz"))
+    lines = c.lines + (c.refinement.report_lines() if c.refinement else []) + k.lines
+    return lines + [f"calibrated model -> {c.output}", f"joint angles -> {k.mot_path}"]

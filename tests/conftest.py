@@ -1,0 +1,52 @@
+"""Shared fixtures: the read-only data beside the clone (../shared/data) and OpenSim as a reference."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+EXAMPLE = SHARED / "opensense_example"
+REFERENCE = SHARED / "opensense_reference"
+ORIENT = REFERENCE / "MT_012005D6_009-001_orientations.sto"
+
+
+def need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"shared data not available: {path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def opensim():
+    osim = pytest.importorskip("opensim")
+    osim.Logger.setLevelString("Error")
+    return osim
+
+
+@pytest.fixture
+def example_dir(tmp_path):
+    """A writable copy of the OpenSense example setup (+ OpenSim's orientations table)."""
+    need(EXAMPLE)
+    need(ORIENT)
+    for f in ["myIMUIK_Setup.xml", "myIMUPlacer_Setup.xml", "myIMUMappings.xml", "Rajagopal_2015.osim"]:
+        shutil.copy(EXAMPLE / f, tmp_path / f)
+    shutil.copy(ORIENT, tmp_path / ORIENT.name)
+    for f in tmp_path.iterdir():
+        f.chmod(0o644)
+    return tmp_path
+
+
+def reference_q(model, mot):
+    """OpenSim .mot -> (N, n_coord) radians/metres; OpenSim 4.6 leaves *_beta columns in radians."""
+    q = np.tile(model.default_q, (mot.values.shape[0], 1))
+    for j, lab in enumerate(mot.labels):
+        i = model.coord_index(lab)
+        v = mot.values[:, j]
+        if model.coordinates[i].motion_type == "rotational" and not lab.endswith("_beta"):
+            v = np.radians(v)
+        q[:, i] = v
+    return q

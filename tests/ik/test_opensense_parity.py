@@ -1,0 +1,99 @@
+"""IK against OpenSim 4.6's own output on the OpenSense example (../shared/data/opensense_reference)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from imukin.ik import IKSettings, OrientationIK
+from imukin.io import read_mot, read_sto
+from imukin.model import load_osim
+from imukin.rotation import quat_to_matrix, space_fixed_xyz
+from tests.conftest import ORIENT, REFERENCE, need, reference_q
+
+
+@pytest.fixture(scope="module")
+def setup():
+    model = load_osim(need(REFERENCE / "Rajagopal_2015_calibrated.osim"))
+    table = read_sto(need(ORIENT))
+    sensors = sorted(table.names, key=model.frame_index)
+    R = space_fixed_xyz([-np.pi / 2, 0, 0]) @ quat_to_matrix(table.orientations(sensors))
+    ik = OrientationIK(model, sensors, settings=IKSettings(unobserved="range_center"))
+    return model, table, sensors, R, ik
+
+
+@pytest.mark.parametrize("mot_name,t0,t1,rms_tol", [("ik_7.25-15s.mot", 7.25, 15.0, 0.25),
+                                                     ("ik_full.mot", 0.0, np.inf, 0.35)])
+def test_joint_angles_and_cost_match_opensense(setup, mot_name, t0, t1, rms_tol):
+    model, table, sensors, R, ik = setup
+    ref = read_mot(need(REFERENCE / mot_name))
+    mask = (table.time_s >= t0 - 1e-9) & (table.time_s <= t1 + 1e-9)
+    assert mask.sum() == ref.values.shape[0]
+    res = ik.solve(table.time_s[mask], R[mask])
+    q_ref = reference_q(model, ref)
+    c_ref, a_ref = ik.cost(q_ref, R[mask])
+    # our cost recomputation reproduces OpenSense's own orientation-error file
+    err_ref = read_mot(REFERENCE / mot_name.replace(".mot", "_orientationErrors.sto"))
+    np.testing.assert_allclose(np.stack([err_ref.column(s) for s in sensors], 1), a_ref, atol=1e-9)
+    # imukin's cost <= OpenSense's + 1e-6 on every frame
+    assert np.all(res.cost <= c_ref + 1e-6)
+    observed = [model.coord_index(c) for c in res.free] + [model.coord_index(c) for c in
+                                                           ("knee_angle_r_beta", "knee_angle_l_beta")]
+    d = np.degrees(res.q[:, observed] - q_ref[:, observed])
+    rms = np.sqrt(np.mean(d ** 2, axis=0))
+    # OpenSense stops at IPOPT accuracy 1e-4: where a frame differs by > 1 deg, imukin's cost must be lower
+    far = np.abs(d).max(axis=1) > 1.0
+    assert np.all(res.cost[far] < c_ref[far])
+    assert rms.max() < rms_tol, dict(zip(np.array(model.coordinate_names)[observed], rms.round(3)))
+
+
+def test_streaming_equals_batch(setup):
+    model, table, sensors, R, ik = setup
+    q = table.orientations(sensors)[:200]
+    from imukin.rotation import matrix_to_quat
+    qg = matrix_to_quat(R[:200])
+    batch = ik.solve(table.time_s[:200], qg)
+    st = ik.streaming()
+    out = np.stack([st.update(qg[i]) for i in range(200)])
+    np.testing.assert_allclose(out, batch.q, atol=1e-12)
+    assert q.shape == (200, len(sensors), 4)
+
+
+def test_exact_recovery_on_model_generated_data(setup):
+    """Orientations made by the model's own FK from known poses are recovered to < 1e-6 deg."""
+    model, table, sensors, R, ik = setup
+    rng = np.random.default_rng(3)
+    n = 300
+    t = np.arange(n) / 100.0
+    q = np.tile(model.default_q, (n, 1))
+    for name in ik.model.coordinate_names:
+        if name in [model.coordinates[i].name for i in ik.free]:
+            i = model.coord_index(name)
+            c = model.coordinates[i]
+            lo, hi = (c.range if c.clamped else (-1.0, 1.0))
+            mid, amp = 0.5 * (lo + hi), 0.3 * (hi - lo)
+            amp = min(amp, 0.6)
+            q[:, i] = mid + amp * np.sin(2 * np.pi * (0.3 + rng.uniform()) * t + rng.uniform(0, 6))
+    q = model.complete(q)
+    Rs, _ = model.forward_kinematics(q, sensors)
+    ik0 = OrientationIK(model, sensors)
+    res = ik0.solve(t, Rs, q0=q[0])
+    np.testing.assert_allclose(np.degrees(res.q[:, ik0.free] - q[:, ik0.free]), 0, atol=1e-6)
+    assert np.nanmax(res.errors_rad) < 1e-8
+
+
+def test_nan_measurement_is_skipped_not_guessed(setup):
+    model, table, sensors, R, ik = setup
+    Rn = R[:50].copy()
+    Rn[10:20, 0] = np.nan  # pelvis missing for 10 frames
+    res = ik.solve(table.time_s[:50], Rn)
+    assert np.all(np.isnan(res.errors_rad[10:20, 0]))
+    assert np.all(np.isfinite(res.errors_rad[10:20, 1:]))
+    assert np.all(np.isfinite(res.q))
+
+
+def test_bad_sensor_name_is_clear(setup):
+    from imukin.errors import InputError
+    model = setup[0]
+    with pytest.raises(InputError, match="no frame for sensor"):
+        OrientationIK(model, ["nonexistent_imu"])
