@@ -1,0 +1,101 @@
+"""IK speed and agreement: OpenSim 4.6's IMUInverseKinematicsTool and imukin side by side, in one run.
+
+Usage: .venv/bin/python benchmarks/bench_ik.py [--range T0 T1] [--repeats N]
+Reads ../shared/data/opensense_reference (OpenSim's calibrated model and orientations).
+Prints frames/s for both, the ratio, streaming latency, and per-coordinate RMS / max differences [deg].
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from imukin.ik import IKSettings, OrientationIK
+from imukin.io import read_mot, read_sto
+from imukin.model import load_osim
+from imukin.rotation import matrix_to_quat, quat_to_matrix, space_fixed_xyz
+
+REF = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opensense_reference"
+
+
+def run_opensim(model_path, sto, t0, t1, out_dir):
+    import opensim as osim
+    osim.Logger.setLevelString("Warn")
+    tool = osim.IMUInverseKinematicsTool()
+    tool.set_model_file(str(model_path))
+    tool.set_orientations_file(str(sto))
+    tool.set_sensor_to_opensim_rotations(osim.Vec3(-np.pi / 2, 0, 0))
+    tool.set_time_range(0, t0)
+    tool.set_time_range(1, t1)
+    tool.set_results_directory(str(out_dir))
+    t = time.perf_counter()
+    tool.run(False)
+    return time.perf_counter() - t
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--range", nargs=2, type=float, default=(0.0, 1e9))
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--opensim-repeats", type=int, default=1)
+    a = ap.parse_args()
+    model_path = REF / "Rajagopal_2015_calibrated.osim"
+    sto = REF / "MT_012005D6_009-001_orientations.sto"
+    model = load_osim(model_path)
+    table = read_sto(sto)
+    t_end = min(a.range[1], table.time_s[-1])
+    mask = (table.time_s >= a.range[0] - 1e-9) & (table.time_s <= t_end + 1e-9)
+    n = int(mask.sum())
+    sensors = sorted(table.names, key=model.frame_index)
+    R = space_fixed_xyz([-np.pi / 2, 0, 0]) @ quat_to_matrix(table.orientations(sensors)[mask])
+    ik = OrientationIK(model, sensors, settings=IKSettings(unobserved="range_center"))
+    ik.solve(table.time_s[mask][:3], R[:3])  # compile outside the timing
+    times = []
+    for _ in range(a.repeats):
+        t = time.perf_counter()
+        res = ik.solve(table.time_s[mask], R)
+        times.append(time.perf_counter() - t)
+    qg = matrix_to_quat(R)
+    st = ik.streaming()
+    lat = []
+    for i in range(n):
+        t = time.perf_counter()
+        st.update(qg[i])
+        lat.append(time.perf_counter() - t)
+    tmp = Path(tempfile.mkdtemp())
+    os_times = [run_opensim(model_path, sto, a.range[0], t_end, tmp) for _ in range(a.opensim_repeats)]
+    ref = read_mot(next(tmp.glob("ik_*.mot")))
+    shutil.rmtree(tmp)
+    fps_i = n / statistics.median(times)
+    fps_o = n / statistics.median(os_times)
+    print(f"# IK benchmark {time.strftime('%Y-%m-%d')} on {platform.node()} ({platform.processor() or platform.machine()}, "
+          f"{__import__('os').cpu_count()} cores), {n} frames, 8 IMUs, Rajagopal 2015")
+    print(f"| solver | median time [s] | frames/s | ratio |\n|---|---|---|---|")
+    print(f"| OpenSim 4.6 IMUInverseKinematicsTool | {statistics.median(os_times):.3f} | {fps_o:,.0f} | 1 |")
+    print(f"| imukin batch (median of {a.repeats}) | {statistics.median(times):.4f} | {fps_i:,.0f} | {fps_i / fps_o:,.0f}x |")
+    print(f"| imukin streaming, per frame | median {np.median(lat) * 1e3:.3f} ms, p99 {np.percentile(lat, 99) * 1e3:.3f} ms | "
+          f"{1 / np.median(lat):,.0f} | {1 / np.median(lat) / fps_o:,.0f}x |")
+    print("\n| coordinate | RMS diff [deg] | max diff [deg] |\n|---|---|---|")
+    ours = res.to_motion()
+    for lab in ref.labels:
+        i = model.coord_index(lab)
+        c = model.coordinates[i]
+        if c.name in res.unobserved or c.locked or c.motion_type == "translational":
+            continue
+        r = ref.column(lab).copy()
+        if lab.endswith("_beta"):
+            r = np.degrees(r)  # OpenSim 4.6 writes coupled coordinates in radians
+        d = ours.column(lab) - r
+        print(f"| {lab} | {np.sqrt(np.mean(d ** 2)):.3f} | {np.abs(d).max():.3f} |")
+    print(f"\nunobserved (no sensor moves them, excluded): {', '.join(res.unobserved)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""The CLI contract: OpenSense drop-in commands, native commands, one-line errors, no clobbering."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from imukin.cli.main import main
+from imukin.io import read_mot
+from tests.conftest import REFERENCE, need
+
+
+def run(*args, cwd=None):
+    p = subprocess.run([sys.executable, "-m", "imukin.cli.main", *args], capture_output=True, text=True, cwd=cwd)
+    return p.returncode, p.stdout, p.stderr
+
+
+def test_opensense_calibrate_then_ik_matches_reference(example_dir):
+    assert main(["opensense", "calibrate", str(example_dir / "myIMUPlacer_Setup.xml")]) == 0
+    cal = example_dir / "Rajagopal_2015_calibrated.osim"
+    assert cal.exists()
+    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml")]) == 0
+    out = example_dir / "IKResults" / "ik_MT_012005D6_009-001_orientations.mot"
+    err = example_dir / "IKResults" / "ik_MT_012005D6_009-001_orientations_orientationErrors.sto"
+    assert out.exists() and err.exists()
+    ours, ref = read_mot(out), read_mot(need(REFERENCE / "ik_7.25-15s.mot"))
+    assert ours.values.shape == ref.values.shape and ours.in_degrees
+    for lab in ("hip_flexion_r", "knee_angle_r", "ankle_angle_l", "pelvis_rotation"):
+        d = ours.column(lab) - ref.column(lab)
+        assert np.sqrt(np.mean(d ** 2)) < 0.25 and np.abs(d).max() < 1.0
+    # coupled coordinate written in degrees (OpenSim 4.6 leaves it in radians)
+    np.testing.assert_allclose(ours.column("knee_angle_r_beta"), ours.column("knee_angle_r"), atol=1e-9)
+    # a second run must not clobber the first
+    code, _, e = run("opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"))
+    assert code == 2 and "exists already" in e and len(e.strip().splitlines()) == 1
+
+
+def test_missing_time_range_means_whole_trial(example_dir):
+    s = (example_dir / "myIMUIK_Setup.xml").read_text().replace("<time_range>7.25 15</time_range>", "")
+    (example_dir / "myIMUIK_Setup.xml").write_text(s)
+    assert main(["opensense", "calibrate", str(example_dir / "myIMUPlacer_Setup.xml")]) == 0
+    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"), "--results-dir", str(example_dir / "r")]) == 0
+    assert read_mot(example_dir / "r" / "ik_MT_012005D6_009-001_orientations.mot").values.shape[0] == 2432
+
+
+def test_calibrated_model_runs_in_opensim(example_dir, opensim):
+    """OpenSim 4.6 loads imukin's calibrated model and its IK on it gives imukin's angles."""
+    assert main(["opensense", "calibrate", str(example_dir / "myIMUPlacer_Setup.xml"), "-o",
+                 str(example_dir / "cal.osim")]) == 0
+    tool = opensim.IMUInverseKinematicsTool()
+    tool.set_model_file(str(example_dir / "cal.osim"))
+    tool.set_orientations_file(str(example_dir / "MT_012005D6_009-001_orientations.sto"))
+    tool.set_sensor_to_opensim_rotations(opensim.Vec3(-np.pi / 2, 0, 0))
+    tool.set_time_range(0, 7.25)
+    tool.set_time_range(1, 8.25)
+    tool.set_results_directory(str(example_dir / "osim"))
+    tool.run(False)
+    ref = read_mot(example_dir / "osim" / "ik_MT_012005D6_009-001_orientations.mot")
+    s = (example_dir / "myIMUIK_Setup.xml").read_text().replace("7.25 15", "7.25 8.25")
+    (example_dir / "myIMUIK_Setup.xml").write_text(s)
+    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"), "--model", str(example_dir / "cal.osim"),
+                 "--results-dir", str(example_dir / "ours")]) == 0
+    ours = read_mot(example_dir / "ours" / "ik_MT_012005D6_009-001_orientations.mot")
+    for lab in ("hip_flexion_r", "hip_adduction_l", "knee_angle_r", "ankle_angle_r", "lumbar_extension"):
+        d = ours.column(lab) - ref.column(lab)
+        assert np.sqrt(np.mean(d ** 2)) < 0.25 and np.abs(d).max() < 1.0, lab
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["opensense", "ik", "/no/such/setup.xml"], "setup file not found"),
+    (["inspect", "/no/such/file.sto"], "file not found"),
+    (["ik", "--model", "/no/m.osim", "--orientations", "/no/o.sto", "-o", "x.mot"], "not found"),
+])
+def test_errors_are_one_line(args, needle, tmp_path):
+    code, out, err = run(*args, cwd=tmp_path)
+    assert code == 2
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_wrong_setup_type(example_dir):
+    code, _, err = run("opensense", "ik", str(example_dir / "myIMUPlacer_Setup.xml"))
+    assert code == 2 and "no <IMUInverseKinematicsTool>" in err
+
+
+def test_convert_without_rate_or_files(example_dir, tmp_path):
+    code, _, err = run("opensense", "convert", str(example_dir / "myIMUMappings.xml"), "--data-dir", str(tmp_path),
+                       "-o", str(tmp_path / "o.sto"))
+    assert code == 2 and "Traceback" not in err and str(tmp_path) in err
+
+
+def test_run_config_rejects_unknown_keys(tmp_path):
+    (tmp_path / "c.toml").write_text('[trial]\nmodel = "m.osim"\norientations = "o.sto"\n[ik]\ntyme_s = [0, 1]\n')
+    code, _, err = run("run", str(tmp_path / "c.toml"))
+    assert code == 2 and "unknown key 'tyme_s' in [ik]" in err
