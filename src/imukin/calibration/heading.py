@@ -81,6 +81,4 @@ def refine_heading(model: Model, table: ImuTable, settings: CalibrationSettings,
     h1 = float(r.x) if r.fun <= vals[k] else float(grid[k])
     _, before, _ = _residual(model, table, settings, sensors, idx, h0, weights)
     _, after, cal = _residual(model, table, settings, sensors, idx, h1, weights)
-    cal.notes.append(f"heading refined from {np.degrees(h0):+.2f} to {np.degrees(h1):+.2f} deg "
-                     f"(IK residual RMS {before:.3f} -> {after:.3f} deg)")
     return HeadingRefinement(cal, h0, h1, before, after, int(idx.size))

@@ -168,7 +168,13 @@ def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | Non
                              path=table.source.get("path"), hint="give a static window with valid samples")
         qm = average_quaternions(quat_continuous(qw)) if idx.size > 1 else qw[0]
         if idx.size > 1:
-            dev = quat_angle(quat_mul(quat_conj(qm[None]), qw[np.all(np.isfinite(qw), axis=1)]))
+            # block means (0.1 s) so that sensor noise is not mistaken for movement
+            ok = qw[np.all(np.isfinite(qw), axis=1)]
+            ok = ok * np.sign(ok @ qm)[:, None]
+            nb = max(1, int(round(0.1 * table.rate_hz)))
+            starts = range(0, max(len(ok) - nb, 0) + 1, nb)  # whole blocks only
+            blocks = np.array([average_quaternions(ok[i:i + nb]) for i in starts])
+            dev = quat_angle(quat_mul(quat_conj(qm[None]), blocks))
             motion[s] = float(np.degrees(dev.max()))
             if motion[s] > st.still_threshold_deg:
                 notes.append(f"{s} moved up to {motion[s]:.1f} deg inside the static window; "
