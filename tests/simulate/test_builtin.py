@@ -92,11 +92,16 @@ def test_write_refuses_to_overwrite(tmp_path):
         lower_limb_osim(height_m=17.5)
 
 
-def test_fk_matches_opensim(builtin_path, builtin_model):
-    osim = pytest.importorskip("opensim")
-    model = osim.Model(str(builtin_path))
+@pytest.mark.parametrize("size", [None, (1.55, 52.0), (1.98, 95.0)])
+def test_fk_matches_opensim(opensim, builtin_path, builtin_model, tmp_path, size):
+    osim = opensim
+    if size is None:
+        path, m = builtin_path, builtin_model
+    else:
+        path = write_lower_limb_osim(tmp_path / "m.osim", *size)
+        m = load_osim(path)
+    model = osim.Model(str(path))
     state = model.initSystem()
-    m = builtin_model
     frames = _frames(m)
     poses = np.vstack([m.default_q[None], _random_poses(m, 25, 7)])
     R, p = m.forward_kinematics(poses, frames)

@@ -100,3 +100,30 @@ def test_columns_checked_and_defaults(builtin_model):
 def test_accepts_a_path(builtin_path, motion):
     imu = simulate_orientations(builtin_path, motion, ["pelvis_imu"])
     assert imu.names == ["pelvis_imu"] and imu.n_frames == motion.values.shape[0]
+
+
+def test_opensim_imu_placer_recovers_mounting(opensim, tmp_path, builtin_model):
+    """OpenSim 4.6's IMUPlacer, given our data and the same sensor_to_opensim, finds our IMU frames."""
+    from imukin.io._files import atomic_write_text
+    from imukin.io.storage import write_sto
+    from imukin.rotation import body_fixed_xyz
+    from imukin.simulate import lower_limb_osim
+
+    so = (-np.pi / 2, 0.0, 0.0)
+    imu = simulate_orientations(builtin_model, trial(0.5, 0.5, 100.0), sensor_to_opensim_rad=so)
+    write_sto(imu, tmp_path / "o.sto")
+    atomic_write_text(tmp_path / "bare.osim", lower_limb_osim(imus=False))
+    placer = opensim.IMUPlacer()
+    placer.set_model_file(str(tmp_path / "bare.osim"))
+    placer.set_orientation_file_for_calibration(str(tmp_path / "o.sto"))
+    placer.set_sensor_to_opensim_rotations(opensim.Vec3(*so))
+    placer.run(False)
+    cal = placer.getCalibratedModel()
+    cal.initSystem()
+    m = builtin_model
+    R, _ = m.forward_kinematics(m.default_q[None], list(IMU_BODIES) + SENSORS)
+    n = len(IMU_BODIES)
+    for k, b in enumerate(IMU_BODIES):
+        f = opensim.PhysicalOffsetFrame.safeDownCast(cal.getComponent(f"/bodyset/{b}/{b}_imu"))
+        o = f.get_orientation()
+        assert np.abs(body_fixed_xyz([o.get(0), o.get(1), o.get(2)]) - R[0, k].T @ R[0, n + k]).max() < 1e-9
