@@ -219,14 +219,11 @@ class OrientationIK:
         q = np.atleast_2d(np.asarray(q, dtype=float))
         Rm, valid = _as_matrices(orientations, self.sensor_names)
         Rs, _ = self.model.forward_kinematics(self.model.complete(q), self.sensor_names)
-        E = np.einsum("nsij,nskj->nsik", Rs, Rm)
-        tr = np.clip((np.trace(E, axis1=2, axis2=3) - 1) / 2, -1, 1)
         from imukin.rotation import rotation_angle
-        a = rotation_angle(E)
+        a = rotation_angle(np.einsum("nsij,nskj->nsik", Rs, Rm))
         a = np.where(valid, a, np.nan)
         w = np.where(valid, self.weights, 0.0)
         c = np.nansum(w * a**2, axis=1) / (2 * w.sum(axis=1))
-        del tr
         return c, a
 
     def streaming(self, q0: np.ndarray | None = None) -> "StreamingIK":

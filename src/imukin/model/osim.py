@@ -309,9 +309,8 @@ class _Parser:
         if ref.startswith("/"):
             full = ref
         else:
-            parts = owner.split("/")[:-0 or None]
-            base = parts
             # a socket path is relative to the component that owns the socket
+            base = owner.split("/")
             for seg in ref.split("/"):
                 if seg == "..":
                     base = base[:-1]
