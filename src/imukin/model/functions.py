@@ -33,25 +33,21 @@ class PiecewisePoly:
     def interval(self, u: np.ndarray) -> np.ndarray:
         return np.searchsorted(self.x, u, side="right")
 
-    def __call__(self, u) -> np.ndarray:
+    def _horner(self, u, derivative: bool) -> np.ndarray:
         u = np.asarray(u, dtype=float)
         i = self.interval(u)
         du = u - self.origins[i]
         c = self.coefs[i]
         out = np.zeros_like(du)
-        for k in range(self.coefs.shape[1] - 1, -1, -1):
-            out = out * du + c[..., k]
+        for k in range(self.coefs.shape[1] - 1, 0 if derivative else -1, -1):
+            out = out * du + (k * c[..., k] if derivative else c[..., k])
         return out
 
+    def __call__(self, u) -> np.ndarray:
+        return self._horner(u, False)
+
     def derivative(self, u) -> np.ndarray:
-        u = np.asarray(u, dtype=float)
-        i = self.interval(u)
-        du = u - self.origins[i]
-        c = self.coefs[i]
-        out = np.zeros_like(du)
-        for k in range(self.coefs.shape[1] - 1, 0, -1):
-            out = out * du + k * c[..., k]
-        return out
+        return self._horner(u, True)
 
     def scaled(self, s: float) -> "PiecewisePoly":
         return PiecewisePoly(self.x, self.origins, self.coefs * s, self.kind)
