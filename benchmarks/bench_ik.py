@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import sys
+
 import numpy as np
 
 from imukin.ik import IKSettings, OrientationIK
@@ -22,6 +24,7 @@ from imukin.io import read_mot, read_sto
 from imukin.model import load_osim
 from imukin.rotation import matrix_to_quat, quat_to_matrix, space_fixed_xyz
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 REF = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opensense_reference"
 
 
@@ -94,6 +97,19 @@ def main():
             r = np.degrees(r)  # OpenSim 4.6 writes coupled coordinates in radians
         d = ours.column(lab) - r
         print(f"| {lab} | {np.sqrt(np.mean(d ** 2)):.3f} | {np.abs(d).max():.3f} |")
+    # frames where OpenSense reached the optimum vs frames where it stopped early
+    from tests.conftest import reference_q
+    q_ref = reference_q(model, ref)
+    c_ref, _ = ik.cost(q_ref, R)
+    same = c_ref - res.cost <= 1e-6
+    obs = [model.coord_index(c) for c in res.free]
+    d = np.degrees(res.q[:, obs] - q_ref[:, obs])
+    rms = np.sqrt(np.mean(d[same] ** 2, axis=0))
+    print(f"\nimukin cost - OpenSense cost: max {np.max(res.cost - c_ref):.2e} (<= 0 means imukin is lower everywhere)")
+    print(f"frames where OpenSense's cost is within 1e-6 of imukin's: {same.sum()}/{n}; on them the worst coordinate is "
+          f"{res.free[int(rms.argmax())]} with {rms.max():.3f} deg RMS, max |diff| {np.abs(d[same]).max():.3f} deg")
+    print(f"frames where OpenSense stopped early (its cost > imukin's + 1e-6): {(~same).sum()}, median cost ratio "
+          f"{np.median(c_ref[~same] / res.cost[~same]) if (~same).any() else float('nan'):.3f}")
     print(f"\nunobserved (no sensor moves them, excluded): {', '.join(res.unobserved)}")
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -66,16 +68,44 @@ def test_clean_data_recovers_truth(world):
     assert _rms(_opensense(d, truth, motion, table), motion).mean() > 2 * rms.mean()
 
 
+def _imperfect_pose(motion):
+    """The subject stands slightly flexed during calibration (and keeps the offset): hip 2, knee 4, ankle 3 deg."""
+    m = copy.deepcopy(motion)
+    for lab, off in {"hip_flexion_r": 2.0, "hip_flexion_l": 2.0, "knee_angle_r": 4.0, "knee_angle_l": 4.0,
+                     "ankle_angle_r": 3.0, "ankle_angle_l": 3.0, "pelvis_tilt": 1.0}.items():
+        m.values[:, m.labels.index(lab)] += off
+    return m
+
+
 def test_noisy_data_no_worse_than_opensense(world):
+    """Orientation noise 1 deg/axis and a 40 deg heading offset; errors averaged over five noise seeds (with one
+    seed, per-frame noise lets either method win a single joint by chance, by up to ~0.05 deg)."""
     d, truth, motion = world
-    noisy = simulate_orientations(truth, motion, heading_deg=40.0, sensor_to_opensim_rad=SO, noise_deg=1.0, seed=7)
-    ours = _rms(_native(d, "noisy", noisy), motion)
-    theirs = _rms(_opensense(d, truth, motion, noisy), motion)
-    # averaged over the joints imukin is better; per joint it is never more than 0.1 deg worse
-    # (per-frame noise dominates; see the closing note of issue 2 for the one joint where it is worse)
-    assert ours.mean() < theirs.mean(), (ours.round(3), theirs.round(3))
-    assert np.all(ours <= theirs + 0.1), (ours.round(3), theirs.round(3))
-    # OpenSense with the heading removed by hand: same noise, data already in the model's heading, no base IMU
-    by_hand = simulate_orientations(truth, motion, heading_deg=0.0, sensor_to_opensim_rad=SO, noise_deg=1.0, seed=7)
-    ideal = _rms(_opensense(d, truth, motion, by_hand, base_imu=None), motion)
+    ours, theirs, ideal = [], [], []
+    for seed in range(5):
+        noisy = simulate_orientations(truth, motion, heading_deg=40.0, sensor_to_opensim_rad=SO, noise_deg=1.0,
+                                      seed=seed)
+        ours.append(_rms(_native(d, f"noisy{seed}", noisy), motion))
+        theirs.append(_rms(_opensense(d, truth, motion, noisy), motion))
+        # OpenSense with the heading removed by hand: same noise, data already in the model's heading, no base IMU
+        by_hand = simulate_orientations(truth, motion, heading_deg=0.0, sensor_to_opensim_rad=SO, noise_deg=1.0,
+                                        seed=seed)
+        ideal.append(_rms(_opensense(d, truth, motion, by_hand, base_imu=None), motion))
+    ours, theirs, ideal = (np.mean(x, axis=0) for x in (ours, theirs, ideal))
+    assert np.all(ours <= theirs), dict(zip(JOINTS, (ours - theirs).round(3)))
     assert ours.mean() <= ideal.mean() + 0.1, (ours.mean(), ideal.mean())
+
+
+def test_imperfect_calibration_pose(world):
+    """Standing slightly flexed during calibration: the pose error is shared by every static-pose method.
+    imukin's error is then the pose offset itself (heading exact), OpenSense's differs from it by its heading error."""
+    d, truth, motion = world
+    motion = _imperfect_pose(motion)
+    table = simulate_orientations(truth, motion, heading_deg=40.0, sensor_to_opensim_rad=SO)
+    ours = _rms(_native(d, "pose", table), motion)
+    theirs = _rms(_opensense(d, truth, motion, table), motion)
+    assert ours.mean() <= theirs.mean()
+    # per joint within 0.05 deg: OpenSense's wrong heading can cancel a few hundredths of a degree of pose error
+    assert np.all(ours <= theirs + 0.05), dict(zip(JOINTS, (ours - theirs).round(3)))
+    for j, off in (("knee_angle_r", 4.0), ("knee_angle_l", 4.0)):
+        assert ours[JOINTS.index(j)] == pytest.approx(off, abs=0.05)

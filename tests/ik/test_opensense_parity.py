@@ -22,9 +22,8 @@ def setup():
     return model, table, sensors, R, ik
 
 
-@pytest.mark.parametrize("mot_name,t0,t1,rms_tol", [("ik_7.25-15s.mot", 7.25, 15.0, 0.25),
-                                                     ("ik_full.mot", 0.0, np.inf, 0.35)])
-def test_joint_angles_and_cost_match_opensense(setup, mot_name, t0, t1, rms_tol):
+@pytest.mark.parametrize("mot_name,t0,t1", [("ik_7.25-15s.mot", 7.25, 15.0), ("ik_full.mot", 0.0, np.inf)])
+def test_joint_angles_and_cost_match_opensense(setup, mot_name, t0, t1):
     model, table, sensors, R, ik = setup
     ref = read_mot(need(REFERENCE / mot_name))
     mask = (table.time_s >= t0 - 1e-9) & (table.time_s <= t1 + 1e-9)
@@ -40,11 +39,18 @@ def test_joint_angles_and_cost_match_opensense(setup, mot_name, t0, t1, rms_tol)
     observed = [model.coord_index(c) for c in res.free] + [model.coord_index(c) for c in
                                                            ("knee_angle_r_beta", "knee_angle_l_beta")]
     d = np.degrees(res.q[:, observed] - q_ref[:, observed])
-    rms = np.sqrt(np.mean(d ** 2, axis=0))
-    # OpenSense stops at IPOPT accuracy 1e-4: where a frame differs by > 1 deg, imukin's cost must be lower
+    # Frames where OpenSense reached the optimum (its cost within 1e-6 of imukin's) agree within 0.25 deg RMS and
+    # 1 deg max; on every other frame OpenSense stopped early (IPOPT accuracy 1e-4) and imukin's cost is lower.
+    same = c_ref - res.cost <= 1e-6
+    assert same.mean() > 0.5
+    rms = np.sqrt(np.mean(d[same] ** 2, axis=0))
+    assert rms.max() < 0.25 and np.abs(d[same]).max() < 1.0, dict(zip(np.array(model.coordinate_names)[observed],
+                                                                      rms.round(3)))
+    assert np.all(res.cost[~same] < c_ref[~same] - 1e-6)
     far = np.abs(d).max(axis=1) > 1.0
     assert np.all(res.cost[far] < c_ref[far])
-    assert rms.max() < rms_tol, dict(zip(np.array(model.coordinate_names)[observed], rms.round(3)))
+    if t1 < np.inf:  # OpenSense's own window meets the tolerance over all frames
+        assert np.sqrt(np.mean(d ** 2, axis=0)).max() < 0.25 and np.abs(d).max() < 1.0
 
 
 def test_streaming_equals_batch(setup):
