@@ -121,3 +121,87 @@ def matrix_to_body_fixed_xyz(R: np.ndarray) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # gimbal lock: any split is valid
         return Rotation.from_matrix(np.asarray(R, dtype=float)).as_euler("XYZ")
+
+
+_AXIS = {"x": 0, "y": 1, "z": 2}
+
+
+def _parse_seq(seq: str) -> tuple[list[int], bool]:
+    from imukin.errors import InputError
+    if len(seq) != 3 or not (seq.isupper() or seq.islower()) or any(c.lower() not in _AXIS for c in seq):
+        raise InputError(f"Euler sequence {seq!r} must be 3 letters of x/y/z, all upper case (intrinsic) or all "
+                         "lower case (extrinsic)")
+    axes = [_AXIS[c.lower()] for c in seq]
+    if axes[0] == axes[1] or axes[1] == axes[2]:
+        raise InputError(f"Euler sequence {seq!r}: consecutive axes must differ")
+    return axes, seq.isupper()
+
+
+def euler_to_matrix(angles_rad: np.ndarray, seq: str) -> np.ndarray:
+    """(..., 3) angles [rad] -> (..., 3, 3). ``seq`` as scipy: 'ZXY' intrinsic (body-fixed, R = Rz Rx Ry),
+    'zxy' extrinsic (space-fixed, R = Ry Rx Rz)."""
+    axes, intrinsic = _parse_seq(seq)
+    a = np.asarray(angles_rad, dtype=float)
+    eye = np.eye(3)
+    Rs = [_elementary(eye[ax], a[..., k]) for k, ax in enumerate(axes)]
+    if intrinsic:
+        return Rs[0] @ Rs[1] @ Rs[2]
+    return Rs[2] @ Rs[1] @ Rs[0]
+
+
+def _elementary(axis: np.ndarray, ang: np.ndarray) -> np.ndarray:
+    c, s = np.cos(ang), np.sin(ang)
+    R = np.zeros(np.shape(ang) + (3, 3))
+    i = int(np.argmax(axis))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    R[..., i, i] = 1.0
+    R[..., j, j] = c
+    R[..., k, k] = c
+    R[..., k, j] = s
+    R[..., j, k] = -s
+    return R
+
+
+def matrix_to_euler(R: np.ndarray, seq: str) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 3, 3) -> ((..., 3) angles [rad], (...) bool gimbal-lock flags), for all 24 sequences.
+
+    Bernardes & Viollet (2022), "Quaternion to Euler angles conversion: a direct, general and
+    computationally efficient method", PLoS ONE 17(11). First and third angles in [-pi, pi];
+    the middle one in [0, pi] (proper Euler) or [-pi/2, pi/2] (Tait-Bryan). At gimbal lock only
+    the sum (or difference) of the outer angles is defined: the third angle is set to 0 and the
+    rotation is still reproduced exactly.
+    """
+    axes, intrinsic = _parse_seq(seq)
+    q = matrix_to_quat(R)
+    if intrinsic:
+        axes = axes[::-1]  # an intrinsic sequence is the reversed extrinsic one
+    i, j, k = axes
+    proper = i == k
+    if proper:
+        k = 3 - i - j
+    sign = (i - j) * (j - k) * (k - i) // 2
+    w = q[..., 0]
+    qi, qj, qk = q[..., 1 + i], q[..., 1 + j], q[..., 1 + k] * sign
+    if proper:
+        a, b, c, d = w, qi, qj, qk
+    else:
+        a, b, c, d = w - qj, qi + qk, qj + w, qk - qi
+    th2 = 2.0 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    hp = np.arctan2(b, a)
+    hm = np.arctan2(d, c)
+    eps = 1e-7
+    lock0 = np.abs(th2) <= eps
+    lockpi = np.abs(th2 - np.pi) <= eps
+    th1 = hp - hm
+    th3 = hp + hm
+    # at gimbal lock put everything into the first (extrinsic) angle, the third to zero
+    th1 = np.where(lock0, 2.0 * hp, np.where(lockpi, -2.0 * hm, th1))
+    th3 = np.where(lock0 | lockpi, 0.0, th3)
+    if not proper:
+        th3 = sign * th3
+        th2 = th2 - np.pi / 2
+    out = np.stack([th1, th2, th3], axis=-1)
+    out = (out + np.pi) % (2 * np.pi) - np.pi
+    if intrinsic:
+        out = out[..., ::-1]
+    return out, lock0 | lockpi
