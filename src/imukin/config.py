@@ -17,6 +17,7 @@ Schema (paths relative to the TOML file; every key is checked, unknown keys are 
 
     [ik]
     time_s = [0.0, 10.0]                # omit: whole trial
+    method = "exact"                    # or "euler", "riemannian", "generalized" (segment pairs)
 
     [output]
     dir = "results"                     # created; an existing non-empty dir needs --overwrite
@@ -35,7 +36,7 @@ SCHEMA = {
     "trial": {"model": str, "orientations": str, "rate_hz": (int, float)},
     "calibration": {"base_imu": str, "base_heading": str, "sensor_to_opensim_deg": list, "static_window_s": list,
                     "heading": str, "refine_heading": bool},
-    "ik": {"time_s": list},
+    "ik": {"time_s": list, "method": str},
     "output": {"dir": str},
 }
 REQUIRED = {"trial": ("model", "orientations")}
@@ -90,6 +91,6 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
                          static_window_s=cal.get("static_window_s"), heading=cal.get("heading", "horizontal"),
                          refine=cal.get("refine_heading", True), overwrite=overwrite, rate_hz=tr.get("rate_hz"))
     k = native_ik(c.output, rel(tr["orientations"]), odir / f"ik_{stem}.mot", time_s=ik.get("time_s"),
-                  overwrite=overwrite, rate_hz=tr.get("rate_hz"))
+                  overwrite=overwrite, rate_hz=tr.get("rate_hz"), method=ik.get("method", "exact"))
     lines = c.lines + (c.refinement.report_lines() if c.refinement else []) + k.lines
     return lines + [f"calibrated model -> {c.output}", f"joint angles -> {k.mot_path}"]

@@ -184,9 +184,38 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
     return CalibrateOutcome(cal, Path(output), ref, lines)
 
 
+def _segment_ik(model, table, sensors, R_data, mask, weights, method):
+    """Segment-pair joint solving with one of the thesis's estimators (``ik.method``)."""
+    import time
+    from imukin.ik.estimators import EstimatorParams
+    from imukin.ik.segments import solve_segments
+    R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
+    t = time.perf_counter()
+    seg = solve_segments(model, table.time_s[mask], R, sensors, method, EstimatorParams(learning_rate=0.1))
+    fps = mask.sum() / max(time.perf_counter() - t, 1e-9)
+    q = seg.q.copy()
+    unsolved = [n for i, n in enumerate(model.coordinate_names) if np.all(np.isnan(q[:, i]))]
+    q = np.where(np.isnan(q), model.default_q, q)
+    ik = OrientationIK(model, sensors, weights, IKSettings())
+    cost, err = ik.cost(q, R)
+    res = IKResult(table.time_s[mask], q, model.coordinate_names, ik.rotational.copy(), list(sensors), err, cost,
+                   np.array([0]), list(seg.solved), unsolved)
+    lines = [f"method {method}: segment pairs " + ", ".join(sj.name for sj in seg.joints)]
+    frozen = sorted({f for sj in seg.joints for f in sj.frozen})
+    if frozen:
+        lines.append("approximations: " + "; ".join(frozen))
+    return res, fps, lines
+
+
 def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=None, time_s=None, overwrite=False,
-              weights=None, progress=None, rate_hz=None) -> IKOutcome:
-    """``imukin ik``: IK with the data rotation recorded by ``imukin calibrate`` (heading included)."""
+              weights=None, progress=None, rate_hz=None, method: str = "exact") -> IKOutcome:
+    """``imukin ik``: IK with the data rotation recorded by ``imukin calibrate`` (heading included).
+
+    method: "exact" (the full-body solver) or one of the thesis's estimators "euler", "riemannian",
+    "generalized", which solve each instrumented segment pair on its own (eq. 3.1)."""
+    from imukin.ik.estimators import METHODS
+    if method not in METHODS:
+        raise ConfigError(f"unknown IK method {method!r}", hint=f"use one of {', '.join(METHODS)}")
     model = load_osim(model_path)
     rec = read_calibration_record(model_path)
     table = read_orientations(orientations_path, rate_hz)
@@ -204,14 +233,19 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
         R_data = space_fixed_xyz(np.radians(sensor_to_opensim_deg or (0, 0, 0)))
         lines.append("model has no imukin calibration record: data rotated by --sensor-to-opensim only (OpenSense)")
     mask = _time_mask(table.time_s, time_s or (-np.inf, np.inf), orientations_path)
-    res, fps = _run_ik(model, table, sensors, R_data, mask, weights, IKSettings(), progress)
+    if method != "exact":
+        res, fps, more = _segment_ik(model, table, sensors, R_data, mask, weights, method)
+        lines += more
+    else:
+        res, fps = _run_ik(model, table, sensors, R_data, mask, weights, IKSettings(), progress)
     out = Path(output)
     err = out.with_name(out.stem + "_orientationErrors.sto")
     _write_ik(res, out, err, overwrite, {"imukin_mode": "native"})
     lines += [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s",
               f"orientation error RMS {np.degrees(np.sqrt(np.nanmean(res.errors_rad**2))):.3f} deg"]
     if res.unobserved:
-        lines.append(f"unobserved (held at default): {', '.join(res.unobserved)}")
+        lines.append(f"{'unobserved' if method == 'exact' else 'not solved'} (held at default): "
+                     f"{', '.join(res.unobserved)}")
     if skipped:
         lines.append(f"data columns without a model frame, ignored: {', '.join(skipped)}")
     return IKOutcome(res, out, err, fps, lines)

@@ -95,7 +95,7 @@ def cmd_ik(a):
     prog, cb = _progress("IK")
     with prog if prog else _null():
         out = native_ik(a.model, a.orientations, a.output, sensor_to_opensim_deg=_floats3(a.sensor_to_opensim),
-                        time_s=a.time, overwrite=a.overwrite, progress=cb, rate_hz=a.rate)
+                        time_s=a.time, overwrite=a.overwrite, progress=cb, rate_hz=a.rate, method=a.method)
     return out.lines + [f"joint angles -> {out.mot_path}", f"orientation errors -> {out.errors_path}"]
 
 
@@ -107,6 +107,11 @@ def cmd_run(a):
 def cmd_demo(a):
     from imukin.simulate.demo import run_demo
     return run_demo(a.output, seed=a.seed)
+
+
+def cmd_bench_estimators(a):
+    from imukin.validate.estimators import run_bench
+    return run_bench(a.output, n=a.n, seed=a.seed, as_json=a.json, multi_joint=not a.no_multi_joint)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -162,6 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--orientations", required=True)
     c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"), help="degrees")
     c.add_argument("--time", nargs=2, type=float, metavar=("T0", "T1"))
+    c.add_argument("--method", default="exact", choices=["exact", "euler", "riemannian", "generalized"],
+                   help="exact: full-body solver (default); others: the thesis's estimators on segment pairs")
     c.add_argument("--rate", type=float)
     c.add_argument("-o", "--output", required=True)
     c.add_argument("--overwrite", action="store_true")
@@ -171,6 +178,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("config")
     c.add_argument("--overwrite", action="store_true")
     c.set_defaults(func=cmd_run)
+
+    b = sub.add_parser("bench", help="benchmarks shipped with imukin")
+    bs = b.add_subparsers(dest="bench", required=True)
+    c = bs.add_parser("estimators", help="thesis Tables 3.5 / 3.6 / 3.11 and Fig 3.7 for the four estimators")
+    c.add_argument("-o", "--output", default="imukin-bench-estimators")
+    c.add_argument("-n", type=int, default=2000, help="targets per set")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    c.add_argument("--no-multi-joint", action="store_true")
+    c.set_defaults(func=cmd_bench_estimators)
 
     c = sub.add_parser("demo", help="simulate a subject and run the whole pipeline on it")
     c.add_argument("-o", "--output", default="imukin-demo")
