@@ -15,6 +15,12 @@ Schema (paths relative to the TOML file; every key is checked, unknown keys are 
     heading = "horizontal"              # or "opensense"
     refine_heading = true
 
+    [fusion]                            # only for raw acc/gyr/(mag) input: fuse first
+    method = "vqf"                      # vqf, vqf-offline, imukin, imukin-offline, madgwick, mahony, ekf, ...
+    cutoff_hz = 20                      # optional zero-phase low-pass of the raw signals
+    use_mag = true
+    params = { tauAcc = 3.0 }           # the method's parameters (checked by name)
+
     [ik]
     time_s = [0.0, 10.0]                # omit: whole trial
     method = "exact"                    # or "euler", "riemannian", "generalized" (segment pairs)
@@ -35,7 +41,8 @@ __all__ = ["SCHEMA", "load_config", "run_config"]
 SCHEMA = {
     "trial": {"model": str, "orientations": str, "rate_hz": (int, float)},
     "calibration": {"base_imu": str, "base_heading": str, "sensor_to_opensim_deg": list, "static_window_s": list,
-                    "heading": str, "refine_heading": bool},
+                    "heading": str, "refine_heading": bool, "per_sensor_heading": bool},
+    "fusion": {"method": str, "params": dict, "cutoff_hz": (int, float), "use_mag": bool},
     "ik": {"time_s": list, "method": str},
     "output": {"dir": str},
 }
@@ -85,12 +92,24 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
                           hint="set another [output] dir or pass --overwrite")
     odir.mkdir(parents=True, exist_ok=True)
     stem = Path(tr["orientations"]).stem
-    c = native_calibrate(rel(tr["model"]), rel(tr["orientations"]), odir / f"{Path(tr['model']).stem}_calibrated.osim",
+    orient = rel(tr["orientations"])
+    lines = []
+    fu = cfg.get("fusion")
+    if fu is not None:
+        from imukin.workflow import fuse_file
+        f = fuse_file(orient, odir / f"{stem}_orientations.sto", method=fu.get("method", "vqf"),
+                      params=fu.get("params"), rate_hz=tr.get("rate_hz"), cutoff_hz=fu.get("cutoff_hz"),
+                      use_mag=fu.get("use_mag", True), overwrite=overwrite)
+        orient = f.output
+        lines += f.lines
+    c = native_calibrate(rel(tr["model"]), orient, odir / f"{Path(tr['model']).stem}_calibrated.osim",
                          base_imu=cal.get("base_imu"), base_heading=cal.get("base_heading", "z"),
                          sensor_to_opensim_deg=tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
                          static_window_s=cal.get("static_window_s"), heading=cal.get("heading", "horizontal"),
-                         refine=cal.get("refine_heading", True), overwrite=overwrite, rate_hz=tr.get("rate_hz"))
-    k = native_ik(c.output, rel(tr["orientations"]), odir / f"ik_{stem}.mot", time_s=ik.get("time_s"),
+                         refine=cal.get("refine_heading", True), overwrite=overwrite, rate_hz=tr.get("rate_hz"),
+                         per_sensor_heading=cal.get("per_sensor_heading",
+                                                    fu is not None and not fu.get("use_mag", True)))
+    k = native_ik(c.output, orient, odir / f"ik_{stem}.mot", time_s=ik.get("time_s"),
                   overwrite=overwrite, rate_hz=tr.get("rate_hz"), method=ik.get("method", "exact"))
-    lines = c.lines + (c.refinement.report_lines() if c.refinement else []) + k.lines
+    lines += c.lines + (c.refinement.report_lines() if c.refinement else []) + k.lines
     return lines + [f"calibrated model -> {c.output}", f"joint angles -> {k.mot_path}"]

@@ -22,11 +22,16 @@ from imukin.model import load_osim, read_calibration_record, write_calibrated_os
 from imukin.rotation import quat_to_matrix, space_fixed_xyz
 
 __all__ = ["read_orientations", "CalibrateOutcome", "IKOutcome", "opensense_calibrate", "opensense_ik",
-           "native_calibrate", "native_ik", "ik_output_paths"]
+           "native_calibrate", "native_ik", "ik_output_paths", "read_imu", "fuse_table", "fuse_file", "FuseOutcome"]
+
+
+def read_imu(path, rate_hz: float | None = None) -> ImuTable:
+    """Any IMU file imukin reads: .sto, Xsens export (file or folder), APDM / Delsys Trigno / imukin CSV."""
+    return read_orientations(path, rate_hz)
 
 
 def read_orientations(path, rate_hz: float | None = None) -> ImuTable:
-    """Orientation table from a .sto, an Xsens export (file or folder), an APDM or imukin CSV."""
+    """Orientation table from a .sto, an Xsens export (file or folder), an APDM, Delsys or imukin CSV."""
     p = Path(path)
     if not p.exists():
         raise InputError("orientation file not found", path=p)
@@ -39,9 +44,12 @@ def read_orientations(path, rate_hz: float | None = None) -> ImuTable:
         head = p.read_text(errors="replace")[:2000]
         if "Sample Rate" in head or "/Orientation/" in head:
             return io.read_apdm(p, rate_hz=rate_hz)
+        if "X[s]" in head or "X [s]" in head or "Trigno" in head:
+            return io.read_delsys(p, rate_hz=rate_hz)
         return io.read_csv(p, rate_hz=rate_hz)
     raise InputError(f"unknown orientation file type '{p.suffix}'", path=p,
-                     hint="use an OpenSim quaternion .sto, an Xsens .txt export, an APDM .csv or imukin's CSV layout")
+                     hint="use an OpenSim quaternion .sto, an Xsens .txt export, an APDM or Delsys Trigno .csv or imukin's "
+                          "CSV layout")
 
 
 @dataclass
@@ -157,8 +165,12 @@ def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=Fal
 
 def native_calibrate(model_path, orientations_path, output, *, base_imu=None, base_heading="z",
                      sensor_to_opensim_deg=(0.0, 0.0, 0.0), static_window_s=None, heading="horizontal",
-                     refine=True, movement_s=None, overwrite=False, rate_hz=None) -> CalibrateOutcome:
-    """``imukin calibrate``: static-pose calibration with horizontal heading, refined on the movement."""
+                     refine=True, movement_s=None, overwrite=False, rate_hz=None,
+                     per_sensor_heading=False) -> CalibrateOutcome:
+    """``imukin calibrate``: static-pose calibration with horizontal heading, refined on the movement.
+
+    per_sensor_heading: for 6D (magnetometer-free) data, first find every sensor's own heading offset from the
+    movement (:func:`imukin.calibration.refine_sensor_headings`)."""
     model = load_osim(model_path)
     table = read_orientations(orientations_path, rate_hz)
     sensors = [s for s in table.names if s.endswith("_imu") and s[:-4] in model.bodies]
@@ -168,6 +180,13 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
     settings = CalibrationSettings(tuple(np.radians(sensor_to_opensim_deg)), base_imu, base_heading, heading=heading,
                                    static_window_s=tuple(static_window_s) if static_window_s else None)
     ref = None
+    pre = []
+    if per_sensor_heading:
+        import dataclasses
+        from imukin.calibration import refine_sensor_headings
+        ps = refine_sensor_headings(model, table, settings, sensors, movement_s=movement_s)
+        settings = dataclasses.replace(settings, sensor_heading_rad=ps.sensor_heading_rad)
+        pre = ps.report_lines()
     if base_imu and refine:
         t = table.time_s
         start = static_window_s[1] if static_window_s else t[0] + 1.0
@@ -180,7 +199,7 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
     else:
         cal = calibrate(model, table, settings, sensors)
     write_calibrated_osim(model, cal, output, overwrite=overwrite)
-    lines = cal.report_lines()
+    lines = pre + cal.report_lines()
     return CalibrateOutcome(cal, Path(output), ref, lines)
 
 
@@ -223,6 +242,12 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
     lines = []
     if rec is not None:
         R_data = np.asarray(rec["R_world_to_ground"], float)
+        sh = rec.get("sensor_heading_rad") or {}
+        if sh:
+            from imukin.calibration.placer import world_vertical_rotation
+            R_data = np.stack([R_data @ world_vertical_rotation(rec["sensor_to_opensim_rad"], sh.get(s, 0.0))
+                               for s in sensors])
+            lines.append(f"per-sensor heading offsets from the calibration record ({len(sh)} sensors)")
         if sensor_to_opensim_deg is not None and not np.allclose(np.radians(sensor_to_opensim_deg),
                                                                  rec["sensor_to_opensim_rad"], atol=1e-6):
             raise ConfigError(f"--sensor-to-opensim {tuple(sensor_to_opensim_deg)} deg differs from the "
@@ -249,3 +274,59 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
     if skipped:
         lines.append(f"data columns without a model frame, ignored: {', '.join(skipped)}")
     return IKOutcome(res, out, err, fps, lines)
+
+
+@dataclass
+class FuseOutcome:
+    table: ImuTable
+    output: Path
+    lines: list[str] = field(default_factory=list)
+
+
+def fuse_table(table: ImuTable, method: str = "vqf", params: dict | None = None, *, cutoff_hz: float | None = None,
+               use_mag: bool = True) -> tuple[ImuTable, list[str]]:
+    """Orientations (ENU earth frame, sensor-to-earth) for every sensor of a raw trial.
+
+    Sensors need acc and gyr; mag is used when present and ``use_mag``. ``cutoff_hz`` low-passes the raw
+    signals first (zero-phase Butterworth, imukin.signal.lowpass). Existing orientation columns are replaced."""
+    from imukin import fusion
+    from imukin.io.table import SensorData
+    params = dict(params or {})
+    out = {}
+    lines = []
+    for name, s in table.sensors.items():
+        if s.gyr_rad_s is None or s.acc_m_s2 is None:
+            raise InputError("has no gyroscope and accelerometer data to fuse", sensor=name,
+                             path=table.source.get("path"), hint="fusion needs Gyr and Acc columns")
+        gyr, acc = s.gyr_rad_s, s.acc_m_s2
+        mag = s.mag if (use_mag and s.mag is not None) else None
+        for arr, what in ((gyr, "gyroscope"), (acc, "accelerometer"), (mag, "magnetometer")):
+            if arr is not None and not np.all(np.isfinite(arr)):
+                raise InputError(f"{what} has {int((~np.isfinite(arr)).any(axis=1).sum())} rows with missing values",
+                                 sensor=name, path=table.source.get("path"),
+                                 hint="fill short gaps with imukin.signal.fill_gaps first")
+        if cutoff_hz:
+            from imukin.signal import lowpass
+            gyr = lowpass(gyr, table.rate_hz, cutoff_hz)
+            acc = lowpass(acc, table.rate_hz, cutoff_hz)
+            mag = None if mag is None else lowpass(mag, table.rate_hz, cutoff_hz)
+        res = fusion.estimate(gyr, acc, mag, rate_hz=table.rate_hz, method=method, **params)
+        out[name] = SensorData(quat=res.quat, acc_m_s2=s.acc_m_s2, gyr_rad_s=s.gyr_rad_s, mag=s.mag,
+                               mag_unit=s.mag_unit)
+        lines.append(f"{name}: {method} {'9D' if mag is not None else '6D'}")
+    src = dict(table.source)
+    src["fusion"] = {"method": method, "params": params, "cutoff_hz": cutoff_hz, "earth_frame": "ENU"}
+    return ImuTable(table.time_s, table.rate_hz, out, src), lines
+
+
+def fuse_file(input_path, output, *, method="vqf", params=None, rate_hz=None, cutoff_hz=None, use_mag=True,
+              overwrite=False) -> FuseOutcome:
+    """``imukin fuse``: raw acc/gyr/(mag) -> orientations .sto (sensor-to-ENU-earth quaternions)."""
+    table = read_imu(input_path, rate_hz)
+    fused, lines = fuse_table(table, method, params, cutoff_hz=cutoff_hz, use_mag=use_mag)
+    write_sto(fused, output, overwrite=overwrite)
+    lines.append(f"{len(fused.names)} sensors x {fused.n_frames} frames at {fused.rate_hz:g} Hz; orientations are "
+                 "in the ENU earth frame (z up): calibrate with --sensor-to-opensim -90 0 0")
+    if not use_mag or any(s.mag is None for s in table.sensors.values()):
+        lines.append("6D fusion: each sensor's heading drifts on its own; see docs/fusion.md")
+    return FuseOutcome(fused, Path(output), lines)

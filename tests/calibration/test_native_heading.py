@@ -109,3 +109,26 @@ def test_imperfect_calibration_pose(world):
     assert np.all(ours <= theirs + 0.05), dict(zip(JOINTS, (ours - theirs).round(3)))
     for j, off in (("knee_angle_r", 4.0), ("knee_angle_l", 4.0)):
         assert ours[JOINTS.index(j)] == pytest.approx(off, abs=0.05)
+
+
+def test_6d_per_sensor_headings(world):
+    """6D data: every sensor's earth frame has its own heading (random here). The static pose cannot reveal
+    them; the knees and ankles (fewer than 3 DOF) make them observable in movement. Sensors joined to the rest
+    only through 3-DOF joints (the torso) stay unobservable, which does not affect the leg joints."""
+    from imukin.rotation import quat_mul
+    d, truth, motion = world
+    table = simulate_orientations(truth, motion, heading_deg=30.0, sensor_to_opensim_rad=SO, noise_deg=0.5, seed=1)
+    rng = np.random.default_rng(2)
+    for s in table.names:
+        h = rng.uniform(-np.pi, np.pi)
+        table.sensors[s].quat = quat_mul(np.array([np.cos(h / 2), 0, 0, np.sin(h / 2)])[None], table.sensors[s].quat)
+    write_sto(table, d / "six.sto", overwrite=True)
+    for per_sensor in (False, True):
+        native_calibrate(d / "model.osim", d / "six.sto", d / f"six{per_sensor}.osim", base_imu="pelvis_imu",
+                         base_heading="x", sensor_to_opensim_deg=np.degrees(SO), static_window_s=(0.0, 1.5),
+                         per_sensor_heading=per_sensor, overwrite=True)
+        native_ik(d / f"six{per_sensor}.osim", d / "six.sto", d / f"six{per_sensor}.mot", overwrite=True)
+    without = _rms(read_mot(d / "sixFalse.mot"), motion)
+    with_ = _rms(read_mot(d / "sixTrue.mot"), motion)
+    assert without.max() > 5.0
+    assert with_.max() < 1.5 and with_.mean() < 1.0, with_.round(2)  # noise floor here: ~0.65 deg

@@ -5,6 +5,7 @@ from imukin.calibration.placer import (CalibrationSettings, Calibration, calibra
 
 __all__ = ["CalibrationSettings", "Calibration", "calibrate", "heading_rotation", "average_quaternions",
            "apply_calibration"]
-from imukin.calibration.heading import HeadingRefinement, refine_heading  # noqa: E402
+from imukin.calibration.heading import (HeadingRefinement, refine_heading, SensorHeadingRefinement,  # noqa: E402
+                                       refine_sensor_headings)
 
-__all__ += ["HeadingRefinement", "refine_heading"]
+__all__ += ["HeadingRefinement", "refine_heading", "SensorHeadingRefinement", "refine_sensor_headings"]

@@ -21,7 +21,7 @@ from imukin.io.table import ImuTable
 from imukin.model.osim import Model
 from imukin.rotation import quat_to_matrix
 
-__all__ = ["HeadingRefinement", "refine_heading"]
+__all__ = ["HeadingRefinement", "refine_heading", "SensorHeadingRefinement", "refine_sensor_headings"]
 
 
 @dataclass
@@ -45,7 +45,8 @@ def _residual(model, table, st, sensors, idx, heading, weights=None):
     from imukin.ik.solver import IKSettings, OrientationIK
     cal = calibrate(model, table, st, sensors, heading_rad=heading)
     m = apply_calibration(model, cal)
-    R = cal.R_world_to_ground @ quat_to_matrix(table.orientations(sensors)[idx])
+    q = table.orientations(sensors)[idx]
+    R = np.stack([cal.data_rotation(s) @ quat_to_matrix(q[:, k]) for k, s in enumerate(sensors)], axis=1)
     ik = OrientationIK(m, sensors, weights, IKSettings(tolerance_rad=1e-7, max_iterations=50))
     res = ik.solve(table.time_s[idx], R)
     return float(np.nanmean(res.cost)), float(np.degrees(np.sqrt(np.nanmean(res.errors_rad ** 2)))), cal
@@ -82,3 +83,80 @@ def refine_heading(model: Model, table: ImuTable, settings: CalibrationSettings,
     _, before, _ = _residual(model, table, settings, sensors, idx, h0, weights)
     _, after, cal = _residual(model, table, settings, sensors, idx, h1, weights)
     return HeadingRefinement(cal, h0, h1, before, after, int(idx.size))
+
+
+@dataclass
+class SensorHeadingRefinement:
+    """Per-sensor heading offsets [rad] (6D data) found on the movement; residual RMS [deg] before/after."""
+
+    calibration: Calibration
+    sensor_heading_rad: dict
+    residual_before_deg: float
+    residual_after_deg: float
+    n_frames: int
+    evaluations: int
+
+    def report_lines(self) -> list[str]:
+        return [f"per-sensor headings refined over {self.n_frames} movement frames ({self.evaluations} IK runs); "
+                f"IK residual RMS {self.residual_before_deg:.3f} -> {self.residual_after_deg:.3f} deg"] + \
+               [f"  {s}: {np.degrees(v):+.2f} deg" for s, v in self.sensor_heading_rad.items()]
+
+
+def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationSettings,
+                           sensors: list[str] | None = None, movement_s: tuple[float, float] | None = None,
+                           max_frames: int = 200, weights=None) -> SensorHeadingRefinement:
+    """6D data: every sensor's earth frame has its own heading, which no static pose reveals. Joints with
+    fewer than 3 DOF make the relative headings observable in movement: find one heading offset per sensor
+    (the base IMU's, or else the first sensor's, stays 0; the common heading is the base-IMU correction)
+    that minimises the mean IK cost over the movement frames (Powell's method)."""
+    from scipy.optimize import minimize
+    from imukin.ik.solver import IKSettings, OrientationIK
+    import dataclasses
+    sensors = sensors or table.names
+    t = table.time_s
+    if movement_s is None:
+        start = settings.static_window_s[1] if settings.static_window_s else t[0] + 1.0
+        movement_s = (start, t[-1])
+    idx = np.flatnonzero((t >= movement_s[0]) & (t <= movement_s[1]))
+    if idx.size < 10:
+        raise InputError(f"only {idx.size} frames of movement: too few to find the sensors' headings",
+                         path=table.source.get("path"), hint="record movement after the static pose")
+    if idx.size > max_frames:
+        idx = idx[np.linspace(0, idx.size - 1, max_frames).round().astype(int)]
+    fixed = settings.base_imu if settings.base_imu in sensors else sensors[0]
+    free = [s for s in sensors if s != fixed]
+    quats = table.orientations(sensors)[idx]
+    evals = [0]
+
+    def run(x):
+        sh = dict(zip(free, x))
+        st = dataclasses.replace(settings, sensor_heading_rad=sh)
+        cal = calibrate(model, table, st, sensors)
+        m = apply_calibration(model, cal)
+        R = np.stack([cal.data_rotation(s) @ quat_to_matrix(quats[:, k]) for k, s in enumerate(sensors)], axis=1)
+        ik = OrientationIK(m, sensors, weights, IKSettings(tolerance_rad=1e-7, max_iterations=50))
+        res = ik.solve(t[idx], R)
+        evals[0] += 1
+        return res, cal
+
+    def f(x):
+        res, _ = run(x)
+        return float(np.nanmean(res.cost))
+
+    x0 = np.zeros(len(free))
+    # coarse search per sensor first: headings of 6D filters can be anywhere in (-pi, pi]
+    for k in range(len(free)):
+        grid = np.radians(np.arange(-180, 180, 30.0))
+        vals = []
+        for g in grid:
+            x = x0.copy()
+            x[k] = g
+            vals.append(f(x))
+        x0[k] = grid[int(np.argmin(vals))]
+    r = minimize(f, x0, method="Powell", options={"xtol": 1e-4, "ftol": 1e-12, "maxfev": 4000})
+    x = (np.asarray(r.x) + np.pi) % (2 * np.pi) - np.pi
+    res0, _ = run(np.zeros(len(free)))
+    res1, cal = run(x)
+    before = float(np.degrees(np.sqrt(np.nanmean(res0.errors_rad ** 2))))
+    after = float(np.degrees(np.sqrt(np.nanmean(res1.errors_rad ** 2))))
+    return SensorHeadingRefinement(cal, dict(zip(free, x.tolist())), before, after, int(idx.size), evals[0])

@@ -35,7 +35,9 @@ class CalibrationSettings:
     base_heading_axis: 'x', '-x', 'y', '-y', 'z' or '-z' of the base IMU;
     heading: 'opensense' (3-D angle, as OpenSim 4.6) or 'horizontal' (projection);
     static_window_s: (t0, t1) to average over, or None for the first sample (OpenSense);
-    still_threshold_deg: warn when a sensor turns more than this inside the window."""
+    still_threshold_deg: warn when a sensor turns more than this inside the window;
+    sensor_heading_rad: per-sensor rotation [rad] about the IMU world's vertical applied to that sensor's data
+    first (6D data: every sensor's earth frame has its own heading; see refine_sensor_headings)."""
 
     sensor_to_opensim_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_imu: str | None = None
@@ -43,6 +45,7 @@ class CalibrationSettings:
     heading: str = "horizontal"
     static_window_s: tuple[float, float] | None = None
     still_threshold_deg: float = 2.0
+    sensor_heading_rad: dict[str, float] | None = None
 
     def __post_init__(self):
         if self.base_heading_axis.lower() not in _AXES:
@@ -67,6 +70,14 @@ class Calibration:
     axis_tilt_deg: float | None = None
     motion_deg: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    sensor_heading_rad: dict[str, float] = field(default_factory=dict)
+
+    def data_rotation(self, sensor: str) -> np.ndarray:
+        """(3,3) rotation taking this sensor's data from its IMU world frame to model ground."""
+        psi = self.sensor_heading_rad.get(sensor, 0.0)
+        if psi == 0.0:
+            return self.R_world_to_ground
+        return self.R_world_to_ground @ world_vertical_rotation(self.sensor_to_opensim_rad, psi)
 
     def report_lines(self) -> list[str]:
         out = []
@@ -96,6 +107,13 @@ def average_quaternions(q: np.ndarray) -> np.ndarray:
     w, v = np.linalg.eigh(M)
     out = v[:, -1]
     return out if out[0] >= 0 else -out
+
+
+def world_vertical_rotation(sensor_to_opensim_rad, psi: float) -> np.ndarray:
+    """Rotation by ``psi`` [rad] about the IMU world's vertical (the axis that sensor_to_opensim maps to ground Y)."""
+    from scipy.spatial.transform import Rotation
+    v = space_fixed_xyz(sensor_to_opensim_rad).T @ np.array([0.0, 1.0, 0.0])
+    return Rotation.from_rotvec(v * psi).as_matrix()
 
 
 def heading_rotation(R_base_ground: np.ndarray, axis: str, segment_x_ground: np.ndarray, method: str):
@@ -182,7 +200,9 @@ def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | Non
                 warnings.warn(notes[-1], stacklevel=2)
         qs[s] = qm
     R_so = space_fixed_xyz(st.sensor_to_opensim_rad)
-    Rg = {s: R_so @ quat_to_matrix(qs[s]) for s in names}
+    sh = {k: float(v) for k, v in (st.sensor_heading_rad or {}).items()}
+    Rg = {s: R_so @ world_vertical_rotation(st.sensor_to_opensim_rad, sh.get(s, 0.0)) @ quat_to_matrix(qs[s])
+          for s in names}
     q_def = model.default_q
     Rb, _ = model.forward_kinematics(q_def[None], list(model.bodies))
     Rbody = {b: Rb[0, i] for i, b in enumerate(model.bodies)}
@@ -203,7 +223,7 @@ def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | Non
     R_h = _rot_y(heading)
     R_bs = {s: Rbody[body_of[s]].T @ R_h @ Rg[s] for s in names}
     return Calibration(body_of, R_bs, heading, R_h @ R_so, tuple(st.sensor_to_opensim_rad), st.heading,
-                       st.base_imu, st.base_heading_axis, tilt, motion, notes)
+                       st.base_imu, st.base_heading_axis, tilt, motion, notes, {s: sh[s] for s in names if s in sh})
 
 
 def apply_calibration(model: Model, calibration: Calibration) -> Model:

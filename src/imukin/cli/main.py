@@ -83,7 +83,8 @@ def cmd_calibrate(a):
     out = native_calibrate(a.model, a.orientations, a.output, base_imu=a.base_imu, base_heading=a.base_heading,
                            sensor_to_opensim_deg=_floats3(a.sensor_to_opensim) or (0.0, 0.0, 0.0),
                            static_window_s=a.static_window, heading="opensense" if a.opensense_heading else "horizontal",
-                           refine=not a.no_refine_heading, overwrite=a.overwrite, rate_hz=a.rate)
+                           refine=not a.no_refine_heading, overwrite=a.overwrite, rate_hz=a.rate,
+                           per_sensor_heading=a.per_sensor_heading)
     lines = list(out.lines)
     if out.refinement is not None:
         lines += out.refinement.report_lines()
@@ -107,6 +108,26 @@ def cmd_run(a):
 def cmd_demo(a):
     from imukin.simulate.demo import run_demo
     return run_demo(a.output, seed=a.seed)
+
+
+def _params(items):
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise ImukinError(f"--param {it!r}: expected NAME=VALUE")
+        k, v = it.split("=", 1)
+        try:
+            out[k] = float(v) if v.lower() not in ("true", "false") else v.lower() == "true"
+        except ValueError:
+            out[k] = v
+    return out
+
+
+def cmd_fuse(a):
+    from imukin.workflow import fuse_file
+    out = fuse_file(a.input, a.output, method=a.method, params=_params(a.param), rate_hz=a.rate,
+                    cutoff_hz=a.cutoff, use_mag=not a.no_mag, overwrite=a.overwrite)
+    return out.lines + [f"orientations -> {out.output}"]
 
 
 def cmd_bench_estimators(a):
@@ -148,6 +169,19 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--rate", type=float)
     c.set_defaults(func=cmd_inspect)
 
+    c = sub.add_parser("fuse", help="raw acc/gyr/(mag) -> orientations .sto (sensor fusion)")
+    c.add_argument("input", help="Xsens .txt/folder, APDM or Delsys .csv, imukin CSV")
+    c.add_argument("-o", "--output", required=True)
+    c.add_argument("--method", default="vqf",
+                   choices=["vqf", "vqf-offline", "imukin", "imukin-offline", "madgwick", "mahony", "ekf",
+                            "complementary", "strapdown"])
+    c.add_argument("--param", action="append", metavar="NAME=VALUE", help="filter parameter (repeatable)")
+    c.add_argument("--cutoff", type=float, help="zero-phase low-pass of the raw signals first [Hz]")
+    c.add_argument("--no-mag", action="store_true", help="6D: ignore the magnetometer")
+    c.add_argument("--rate", type=float)
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_fuse)
+
     c = sub.add_parser("calibrate", help="static-pose calibration with correct (horizontal, refined) heading")
     c.add_argument("--model", required=True)
     c.add_argument("--orientations", required=True)
@@ -157,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--static-window", nargs=2, type=float, metavar=("T0", "T1"))
     c.add_argument("--no-refine-heading", action="store_true")
     c.add_argument("--opensense-heading", action="store_true", help="OpenSense's 3-D heading angle")
+    c.add_argument("--per-sensor-heading", action="store_true",
+                   help="6D data: find each sensor's own heading offset from the movement (docs/fusion.md)")
     c.add_argument("--rate", type=float)
     c.add_argument("-o", "--output", required=True)
     c.add_argument("--overwrite", action="store_true")

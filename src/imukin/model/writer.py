@@ -67,6 +67,7 @@ def write_calibrated_osim(model: Model, calibration, path: str | os.PathLike, *,
            "sensor_to_opensim_rad": [float(v) for v in calibration.sensor_to_opensim_rad],
            "base_imu": calibration.base_imu, "base_heading_axis": calibration.base_heading_axis,
            "R_world_to_ground": np.asarray(calibration.R_world_to_ground).tolist(),
+           "sensor_heading_rad": {k: float(v) for k, v in getattr(calibration, "sensor_heading_rad", {}).items()},
            "source_model": str(src)}
     mel.insert(0, ET.Comment(f" {_RECORD} {json.dumps(rec)} "))
     ET.indent(root, space="\t")
