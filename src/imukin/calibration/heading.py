@@ -41,7 +41,24 @@ class HeadingRefinement:
                 f"{self.residual_after_deg:.3f} deg"]
 
 
+def _movement_frames(table, settings, movement_s, max_frames):
+    """Indices of (at most ``max_frames``, evenly spread) frames of the movement after the static pose."""
+    t = table.time_s
+    if movement_s is None:
+        start = settings.static_window_s[1] if settings.static_window_s else t[0] + 1.0
+        movement_s = (start, t[-1])
+    idx = np.flatnonzero((t >= movement_s[0]) & (t <= movement_s[1]))
+    if idx.size < 10:
+        raise InputError(f"only {idx.size} frames of movement in {movement_s[0]:.2f}-{movement_s[1]:.2f} s: too few "
+                         "to refine headings", path=table.source.get("path"),
+                         hint="record some movement after the static pose or turn heading refinement off")
+    if idx.size > max_frames:
+        idx = idx[np.linspace(0, idx.size - 1, max_frames).round().astype(int)]
+    return idx
+
+
 def _residual(model, table, st, sensors, idx, heading, weights=None):
+    """(mean IK cost, RMS sensor error [deg], calibration) with heading ``heading`` (None: the settings')."""
     from imukin.ik.solver import IKSettings, OrientationIK
     cal = calibrate(model, table, st, sensors, heading_rad=heading)
     m = apply_calibration(model, cal)
@@ -61,17 +78,7 @@ def refine_heading(model: Model, table: ImuTable, settings: CalibrationSettings,
     static window, or after the first 1 s)."""
     sensors = sensors or table.names
     base = calibrate(model, table, settings, sensors)
-    t = table.time_s
-    if movement_s is None:
-        start = settings.static_window_s[1] if settings.static_window_s else t[0] + 1.0
-        movement_s = (start, t[-1])
-    idx = np.flatnonzero((t >= movement_s[0]) & (t <= movement_s[1]))
-    if idx.size < 10:
-        raise InputError(f"only {idx.size} frames of movement in {movement_s[0]:.2f}-{movement_s[1]:.2f} s: too few "
-                         "to refine the heading", path=table.source.get("path"),
-                         hint="record some movement after the static pose or turn heading refinement off")
-    if idx.size > max_frames:
-        idx = idx[np.linspace(0, idx.size - 1, max_frames).round().astype(int)]
+    idx = _movement_frames(table, settings, movement_s, max_frames)
     h0 = base.heading_rad
     f = lambda h: _residual(model, table, settings, sensors, idx, h, weights)[0]  # noqa: E731
     grid = h0 + np.radians(np.arange(-search_deg, search_deg + 1e-9, 5.0))
@@ -109,39 +116,21 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
     fewer than 3 DOF make the relative headings observable in movement: find one heading offset per sensor
     (the base IMU's, or else the first sensor's, stays 0; the common heading is the base-IMU correction)
     that minimises the mean IK cost over the movement frames (Powell's method)."""
-    from scipy.optimize import minimize
-    from imukin.ik.solver import IKSettings, OrientationIK
     import dataclasses
+    from scipy.optimize import minimize
     sensors = sensors or table.names
-    t = table.time_s
-    if movement_s is None:
-        start = settings.static_window_s[1] if settings.static_window_s else t[0] + 1.0
-        movement_s = (start, t[-1])
-    idx = np.flatnonzero((t >= movement_s[0]) & (t <= movement_s[1]))
-    if idx.size < 10:
-        raise InputError(f"only {idx.size} frames of movement: too few to find the sensors' headings",
-                         path=table.source.get("path"), hint="record movement after the static pose")
-    if idx.size > max_frames:
-        idx = idx[np.linspace(0, idx.size - 1, max_frames).round().astype(int)]
+    idx = _movement_frames(table, settings, movement_s, max_frames)
     fixed = settings.base_imu if settings.base_imu in sensors else sensors[0]
     free = [s for s in sensors if s != fixed]
-    quats = table.orientations(sensors)[idx]
     evals = [0]
 
     def run(x):
-        sh = dict(zip(free, x))
-        st = dataclasses.replace(settings, sensor_heading_rad=sh)
-        cal = calibrate(model, table, st, sensors)
-        m = apply_calibration(model, cal)
-        R = np.stack([cal.data_rotation(s) @ quat_to_matrix(quats[:, k]) for k, s in enumerate(sensors)], axis=1)
-        ik = OrientationIK(m, sensors, weights, IKSettings(tolerance_rad=1e-7, max_iterations=50))
-        res = ik.solve(t[idx], R)
         evals[0] += 1
-        return res, cal
+        st = dataclasses.replace(settings, sensor_heading_rad=dict(zip(free, x)))
+        return _residual(model, table, st, sensors, idx, None, weights)
 
     def f(x):
-        res, _ = run(x)
-        return float(np.nanmean(res.cost))
+        return run(x)[0]
 
     x0 = np.zeros(len(free))
     # coarse search per sensor first: headings of 6D filters can be anywhere in (-pi, pi]
@@ -155,8 +144,6 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
         x0[k] = grid[int(np.argmin(vals))]
     r = minimize(f, x0, method="Powell", options={"xtol": 1e-4, "ftol": 1e-12, "maxfev": 4000})
     x = (np.asarray(r.x) + np.pi) % (2 * np.pi) - np.pi
-    res0, _ = run(np.zeros(len(free)))
-    res1, cal = run(x)
-    before = float(np.degrees(np.sqrt(np.nanmean(res0.errors_rad ** 2))))
-    after = float(np.degrees(np.sqrt(np.nanmean(res1.errors_rad ** 2))))
+    _, before, _ = run(np.zeros(len(free)))
+    _, after, cal = run(x)
     return SensorHeadingRefinement(cal, dict(zip(free, x.tolist())), before, after, int(idx.size), evals[0])

@@ -135,6 +135,20 @@ def cmd_bench_estimators(a):
     return run_bench(a.output, n=a.n, seed=a.seed, as_json=a.json, multi_joint=not a.no_multi_joint)
 
 
+def cmd_bench_robot(a):
+    from imukin.validate.robot import CONDITIONS, RobotBenchSettings, run_robot_bench
+    from imukin.simulate.robot import robot_protocol
+    st = RobotBenchSettings(cycles=a.cycles, fusion=a.fusion, use_mag=not a.no_mag, seed=a.seed)
+    conditions = CONDITIONS if a.magnetic == "both" else (("disturbed",) if a.magnetic == "on" else ("undisturbed",))
+    trials = robot_protocol()
+    if a.quick:
+        trials = [t for t in trials if t.range_deg in (30.0, 90.0) and t.speed_pct in (5.0, 25.0)]
+    prog, cb = _progress("robot trials")
+    with prog if prog else _null():
+        return run_robot_bench(a.output, st, conditions=conditions, trials=trials, multi_joint=not a.no_multi_joint,
+                               as_json=a.json, progress=cb)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="imukin", description="IMU recordings to joint angles (OpenSense-compatible).")
     from imukin import __version__
@@ -224,6 +238,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true", help="print the numbers as JSON")
     c.add_argument("--no-multi-joint", action="store_true")
     c.set_defaults(func=cmd_bench_estimators)
+    c = bs.add_parser("robot", help="thesis Tables 3.7-3.11 and Figs 3.8-3.9: the simulated TM5-900 robot trials")
+    c.add_argument("-o", "--output", default="imukin-bench-robot")
+    c.add_argument("--magnetic", default="both", choices=["off", "on", "both"],
+                   help="the simulator's magnetic-disturbance model: off, on, or both runs (default)")
+    c.add_argument("--fusion", default="vqf", help="fusion method (imukin.fusion.estimate)")
+    c.add_argument("--no-mag", action="store_true", help="6D fusion (no magnetometer)")
+    c.add_argument("--cycles", type=int, default=2, help="back-and-forth cycles per sweep")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--quick", action="store_true", help="only ranges +-30/+-90 at 5/25 %% speed (12 trials)")
+    c.add_argument("--no-multi-joint", action="store_true")
+    c.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    c.set_defaults(func=cmd_bench_robot)
 
     c = sub.add_parser("demo", help="simulate a subject and run the whole pipeline on it")
     c.add_argument("-o", "--output", default="imukin-demo")
