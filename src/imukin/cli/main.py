@@ -138,7 +138,7 @@ def cmd_bench_estimators(a):
 def cmd_bench_robot(a):
     from imukin.validate.robot import CONDITIONS, RobotBenchSettings, run_robot_bench
     from imukin.simulate.robot import robot_protocol
-    st = RobotBenchSettings(cycles=a.cycles, fusion=a.fusion, use_mag=not a.no_mag, seed=a.seed)
+    st = RobotBenchSettings(cycles=a.cycles, fusion=a.fusion, use_mag=not a.no_mag, seed=a.seed, noise=a.noise)
     conditions = CONDITIONS if a.magnetic == "both" else (("disturbed",) if a.magnetic == "on" else ("undisturbed",))
     trials = robot_protocol()
     if a.quick:
@@ -147,6 +147,18 @@ def cmd_bench_robot(a):
     with prog if prog else _null():
         return run_robot_bench(a.output, st, conditions=conditions, trials=trials, multi_joint=not a.no_multi_joint,
                                as_json=a.json, progress=cb)
+
+
+def cmd_simulate(a):
+    from imukin.simulate.cli_simulate import run_simulate
+    out = run_simulate(a.model, a.motion, a.imus, a.output, noise=a.noise, seed=a.seed, rate_hz=a.rate,
+                       formats=a.formats, overwrite=a.overwrite)
+    return out.lines
+
+
+def cmd_predict(a):
+    from imukin.predict.commands import run
+    return run(a)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -244,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the simulator's magnetic-disturbance model: off, on, or both runs (default)")
     c.add_argument("--fusion", default="vqf", help="fusion method (imukin.fusion.estimate)")
     c.add_argument("--no-mag", action="store_true", help="6D fusion (no magnetometer)")
+    c.add_argument("--noise", default="mems-industrial", help="sensor noise preset of the simulator")
     c.add_argument("--cycles", type=int, default=2, help="back-and-forth cycles per sweep")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--quick", action="store_true", help="only ranges +-30/+-90 at 5/25 %% speed (12 trials)")
@@ -255,6 +268,80 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--output", default="imukin-demo")
     c.add_argument("--seed", type=int, default=1)
     c.set_defaults(func=cmd_demo)
+    c = sub.add_parser("simulate", help="virtual IMU signals (orientation, gyr, acc, mag) of a model moving as a .mot")
+    c.add_argument("--model", required=True, help=".osim file, or 'builtin' (imukin's lower-limb model)")
+    c.add_argument("--motion", required=True, help=".mot joint angles, or 'walking' / 'trial' (built-in gait)")
+    c.add_argument("--imus", help="bodies (or IMU frames) to simulate, comma-separated; default: every *_imu frame")
+    c.add_argument("-o", "--output", required=True, help="output folder")
+    c.add_argument("--noise", default="none", help="sensor error preset: none, mems-consumer, mems-industrial")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--rate", type=float, help="sensor sampling rate [Hz] (default: the motion's)")
+    c.add_argument("--formats", default="sto", help="comma-separated: sto, xsens, apdm")
+    c.add_argument("--overwrite", action="store_true")
+    c.set_defaults(func=cmd_simulate)
+
+    pr = sub.add_parser("predict", help="motion-intention prediction (thesis ch. 4): train, evaluate, protocols")
+    prs = pr.add_subparsers(dest="predict_cmd", required=True)
+    _pj = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l", "ankle_angle_l")
+    c = prs.add_parser("train", help=".mot joint angles -> a saved predictor (TorchScript + metadata)")
+    c.add_argument("--angles", nargs="+", required=True, metavar="MOT", help="IMU-derived joint angles (.mot)")
+    c.add_argument("--truth", nargs="+", metavar="MOT", help="true angles, one per --angles file (targets; "
+                   "default: the future values of --angles)")
+    c.add_argument("--orientations", nargs="+", metavar="STO", help="IMU orientations, one per --angles file "
+                   "(lstm-raw)")
+    c.add_argument("--joints", nargs="+", default=["knee_angle_r"])
+    c.add_argument("--input-joints", nargs="+", help="MSK models' input angles (default: --joints)")
+    c.add_argument("--horizon-ms", nargs="+", type=float, default=[100.0])
+    c.add_argument("--model", default="lstm-msk", choices=["lstm-msk", "ann-msk", "lstm-raw"])
+    c.add_argument("-o", "--output", required=True, metavar="MODEL_DIR")
+    c.add_argument("--rate", type=float, help="decimate to this rate [Hz] first (default: the files' rate)")
+    c.add_argument("--window-ms", type=float, default=500.0)
+    c.add_argument("--hidden", type=int, default=200, help="hidden units (thesis Table 4.1: 200)")
+    c.add_argument("--lr", type=float, default=0.005, help="learning rate (thesis Table 4.1: 0.005)")
+    c.add_argument("--max-epochs", type=int, default=1000, help="thesis Table 4.1: 1000")
+    c.add_argument("--patience", type=int, default=20, help="early-stopping patience [epochs]")
+    c.add_argument("--val-fraction", type=float, default=0.15, help="tail of each trial held out for early stopping")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--threads", type=int, default=1)
+    c.add_argument("--json", action="store_true")
+    c.add_argument("--overwrite", action="store_true")
+    c = prs.add_parser("evaluate", help="RMSE, R² and lag of a saved predictor and of every baseline")
+    c.add_argument("model_dir")
+    c.add_argument("--angles", nargs="+", required=True, metavar="MOT")
+    c.add_argument("--truth", nargs="+", metavar="MOT")
+    c.add_argument("--orientations", nargs="+", metavar="STO")
+    c.add_argument("--json", action="store_true")
+    c = prs.add_parser("protocol", help="thesis | kfold | loso on six simulated subjects (or --angles trials)")
+    c.add_argument("name", choices=["thesis", "kfold", "loso"])
+    c.add_argument("-o", "--output", help="output folder (default imukin-predict-<protocol>)")
+    c.add_argument("--models", nargs="+", default=["lstm-msk", "ann-msk", "lstm-raw"],
+                   choices=["lstm-msk", "ann-msk", "lstm-raw"])
+    c.add_argument("--joints", nargs="+", default=list(_pj))
+    c.add_argument("--horizons-ms", nargs="+", type=float, default=[50.0, 100.0, 200.0])
+    c.add_argument("--rate", type=float, default=20.0, help="decimate the 100 Hz data to this rate [Hz]")
+    c.add_argument("--window-ms", type=float, default=500.0)
+    c.add_argument("--hidden", type=int, default=200)
+    c.add_argument("--lr", type=float, default=0.005)
+    c.add_argument("--max-epochs", type=int, default=1000)
+    c.add_argument("--patience", type=int, default=20)
+    c.add_argument("--max-train-s", type=float, help="time limit of one training [s]")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--threads", type=int, default=1)
+    c.add_argument("--subjects", type=int, default=6, help="simulated subjects")
+    c.add_argument("--walking-trials", type=int, default=10)
+    c.add_argument("--sts-trials", type=int, default=4, help="sit-to-stand trials per subject")
+    c.add_argument("--trial-s", type=float, default=12.0, help="walking trial length [s]")
+    c.add_argument("--activity", choices=["walking", "sit_to_stand", "all"],
+                   help="trials used (default: walking for thesis, all for kfold / loso)")
+    c.add_argument("--k", type=int, default=5, help="kfold folds (0: leave-one-trial-out)")
+    c.add_argument("--angles", nargs="+", metavar="MOT", help="use these trials (one subject) instead of simulation")
+    c.add_argument("--truth", nargs="+", metavar="MOT")
+    c.add_argument("--orientations", nargs="+", metavar="STO")
+    c.add_argument("--cache", action="store_true", help="keep the simulated data in the user cache folder")
+    c.add_argument("--quick", action="store_true", help="tiny settings (a smoke test in seconds)")
+    c.add_argument("--json", action="store_true")
+    c.add_argument("--overwrite", action="store_true")
+    pr.set_defaults(func=cmd_predict)
     return p
 
 

@@ -15,3 +15,13 @@ from imukin.simulate.movements import SitToStandParams, sit_to_stand, static_pos
 
 __all__ += ["tm5_900_osim", "write_tm5_900_osim", "robot_trial", "robot_protocol", "multi_joint_trial",
             "SitToStandParams", "sit_to_stand", "static_pose_20s"]
+
+# IMU signal simulator: virtual IMUs, sensor error models, magnetic fields, vendor-format writers
+from imukin.simulate.imu import SimulatedTrial, SimulationSettings, VirtualImu, simulate_imu
+from imukin.simulate.magnetic import DipoleDisturbance, EarthField, FloorDisturbance, MagneticField
+from imukin.simulate.noise import PRESETS as NOISE_PRESETS, NoiseModel, SoftTissueArtefact, TriadErrorModel, noise_preset
+from imukin.simulate.writers import write_apdm, write_sto_set, write_trial, write_xsens
+
+__all__ += ["SimulatedTrial", "SimulationSettings", "VirtualImu", "simulate_imu", "DipoleDisturbance", "EarthField",
+            "FloorDisturbance", "MagneticField", "NOISE_PRESETS", "NoiseModel", "SoftTissueArtefact",
+            "TriadErrorModel", "noise_preset", "write_apdm", "write_sto_set", "write_trial", "write_xsens"]
