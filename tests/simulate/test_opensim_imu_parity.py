@@ -76,7 +76,10 @@ def parity(tmp_path_factory, opensim):
     rep.setInDegrees(False)
     tool.updAnalysisSet().cloneAndAppend(rep)
     tool.printToXML(str(tmp / "analyze.xml"))
-    osim.AnalyzeTool(str(tmp / "analyze.xml")).run()
+    try:
+        osim.AnalyzeTool(str(tmp / "analyze.xml")).run()
+    finally:
+        osim.Logger.setLevelString("Error")
     ori = read_sto(tmp / "osim_orientations.sto")
     _, gyr, _ = read_vec3_sto(tmp / "osim_angular_velocity.sto")
     _, acc, _ = read_vec3_sto(tmp / "osim_linear_accelerations.sto")

@@ -19,7 +19,8 @@ __all__ += ["tm5_900_osim", "write_tm5_900_osim", "robot_trial", "robot_protocol
 # IMU signal simulator: virtual IMUs, sensor error models, magnetic fields, vendor-format writers
 from imukin.simulate.imu import SimulatedTrial, SimulationSettings, VirtualImu, simulate_imu
 from imukin.simulate.magnetic import DipoleDisturbance, EarthField, FloorDisturbance, MagneticField
-from imukin.simulate.noise import PRESETS as NOISE_PRESETS, NoiseModel, SoftTissueArtefact, TriadErrorModel, noise_preset
+from imukin.simulate.noise import (PRESETS as NOISE_PRESETS, NoiseModel, SoftTissueArtefact, TriadErrorModel,
+                                   noise_preset)
 from imukin.simulate.writers import write_apdm, write_sto_set, write_trial, write_xsens
 
 __all__ += ["SimulatedTrial", "SimulationSettings", "VirtualImu", "simulate_imu", "DipoleDisturbance", "EarthField",

@@ -32,15 +32,16 @@ omega += theta' u, alpha += theta'' u + omega x theta' u, and the usual v, a tra
 (CoordinateCouplerConstraint) coordinates follow their independent coordinate by the chain
 rule. Why analytic rather than central differences of poses at t +- h:
 
-* it is exact for the fitted spline, with no step to choose; with h = 1e-3 s the central
-  differences omega = vee(log(R(t+h) R(t-h)^T)) / 2h and (p(t+h) - 2 p(t) + p(t-h)) / h^2 are off
-  by ~h^2/6 of omega'' and h^2/12 of p'''' (4th derivative), which for a real (IK-derived, noisy) gait trial is about
-  7e-4 rad/s and 0.05 m/s^2 RMS on the shank and foot - the size of the OpenSim parity
-  tolerances - while the analytic values differ from OpenSim's IMUDataReporter by ~1e-8 rad/s
-  and, above the knee, ~1e-5 m/s^2 RMS (tests/simulate/test_opensim_imu_parity.py; below
-  the Rajagopal model's spline-driven walker knee the reporter differs by 0.005-0.03 m/s^2 RMS,
-  and there imukin equals central differences of OpenSim's own poses, so that residual is
-  OpenSim's analytic acceleration through that joint);
+* it is exact for the fitted spline, with no step to choose. With h = 1e-3 s the central
+  differences omega = vee(log(R(t+h) R(t-h)^T)) / 2h and (p(t+h) - 2 p(t) + p(t-h)) / h^2 are
+  off by ~h^2/6 of omega's second derivative and h^2/12 of p's fourth, which for a real
+  (IK-derived, noisy) gait trial is about 7e-4 rad/s and 0.05 m/s^2 RMS on the shank and foot -
+  the size of the OpenSim parity tolerances. The analytic values differ from OpenSim's
+  IMUDataReporter by ~1e-8 rad/s and, above the knee, ~1e-5 m/s^2 RMS
+  (tests/simulate/test_opensim_imu_parity.py); below the Rajagopal model's spline-driven walker
+  knee the reporter differs by 0.005-0.03 m/s^2 RMS, and there imukin equals central
+  differences of OpenSim's own poses, so that residual is OpenSim's analytic acceleration
+  through that joint;
 * the soft-tissue artefact, a sum of sinusoids, enters the same recursion with exact derivatives;
 * it costs one pass over the tree per sample (no extra pose evaluations).
 
