@@ -151,8 +151,10 @@ def cmd_bench_robot(a):
 
 def cmd_simulate(a):
     from imukin.simulate.cli_simulate import run_simulate
+    from imukin.simulate.imu import SimulationSettings
     out = run_simulate(a.model, a.motion, a.imus, a.output, noise=a.noise, seed=a.seed, rate_hz=a.rate,
-                       formats=a.formats, overwrite=a.overwrite)
+                       formats=a.formats, overwrite=a.overwrite,
+                       settings=SimulationSettings(gyro_sampling=a.gyro_sampling))
     return out.lines
 
 
@@ -277,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--rate", type=float, help="sensor sampling rate [Hz] (default: the motion's)")
     c.add_argument("--formats", default="sto", help="comma-separated: sto, xsens, apdm")
+    c.add_argument("--gyro-sampling", default="instantaneous", choices=["instantaneous", "interval-mean"],
+                   help="instantaneous (as OpenSim's IMUDataReporter) or interval-mean (an integrating gyro)")
     c.add_argument("--overwrite", action="store_true")
     c.set_defaults(func=cmd_simulate)
 

@@ -119,7 +119,11 @@ class SimulationSettings:
     frame given by heading_deg and sensor_to_opensim_deg (as
     :func:`~imukin.simulate.orientations.simulate_orientations`; default: ground), with white
     rotation noise of SD orientation_noise_deg (None: the noise model's); first_packet: the
-    PacketCounter of the first sample.
+    PacketCounter of the first sample; gyro_sampling: "instantaneous" (the angular velocity at
+    each time stamp, as OpenSim's IMUDataReporter gives it) or "interval-mean" (the mean angular
+    velocity over the preceding sample interval, Log(R_{k-1}^T R_k)/dt, as an integrating gyro such
+    as Xsens's strapdown-integrated output reports it; integrating it sample by sample reproduces the
+    orientation exactly, whereas instantaneous samples lag the orientation by half a sample).
     """
 
     rate_hz: float | None = None
@@ -138,8 +142,11 @@ class SimulationSettings:
     heading_deg: float = 0.0
     sensor_to_opensim_deg: tuple = (0.0, 0.0, 0.0)
     first_packet: int = 0
+    gyro_sampling: str = "instantaneous"
 
     def __post_init__(self):
+        if self.gyro_sampling not in ("instantaneous", "interval-mean"):
+            raise InputError(f"gyro_sampling must be 'instantaneous' or 'interval-mean', got {self.gyro_sampling!r}")
         if self.rate_hz is not None:
             try:
                 self.rate_hz = float(self.rate_hz)
@@ -538,7 +545,13 @@ def simulate_imu(model, motion, sensors=None, settings: SimulationSettings | Non
         mag = np.einsum("nij,nj->ni", RT, settings.field.at(k.p))
         quat = quat_continuous(matrix_to_quat(k.R))
         truth[imu.name] = SensorData(quat=quat, acc_m_s2=acc, gyr_rad_s=gyr, mag=mag, mag_unit="uT")
-        gm, ge, _ = apply_triad(gyr, rate, noise.gyr, rng_for(seed, imu.name, "gyr"))
+        gyr_out = gyr
+        if settings.gyro_sampling == "interval-mean" and len(t) > 1:
+            from scipy.spatial.transform import Rotation
+            rel = np.einsum("nji,njk->nik", k.R[:-1], k.R[1:])      # R_{k-1}^T R_k, sensor frame
+            gyr_out = gyr.copy()
+            gyr_out[1:] = Rotation.from_matrix(rel).as_rotvec() / np.diff(t)[:, None]
+        gm, ge, _ = apply_triad(gyr_out, rate, noise.gyr, rng_for(seed, imu.name, "gyr"))
         am, ae, _ = apply_triad(acc, rate, noise.acc, rng_for(seed, imu.name, "acc"))
         mm, me, _ = apply_triad(mag, rate, noise.mag, rng_for(seed, imu.name, "mag"))
         qm = None
