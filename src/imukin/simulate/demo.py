@@ -1,9 +1,16 @@
 """``imukin demo``: simulate one subject with 8 IMUs and run the whole pipeline on it.
 
-Writes into the output folder (a fresh ``run-<time>`` subfolder when it already holds results):
-``model.osim`` (built-in, uncalibrated), ``truth.mot``, ``orientations.sto`` (what the IMUs report,
-in their own z-up world frame, with noise and an unknown heading), ``model_calibrated.osim``,
-``ik.mot``, ``ik_orientationErrors.sto``, ``joint_angles.png`` and ``summary.txt``.
+Two recordings with the same sensors: a calibration-and-walking trial (3 s standing still, then 10 s of
+walking) and two sit-to-stand-to-sit repetitions. Raw acc/gyr/mag come from the simulator with realistic
+MEMS errors (``mems-industrial``), written as Xsens MT Manager exports, read back through imukin's Xsens
+reader, fused (VQF 9D), calibrated on the still pose (base IMU heading, refined on the walking), solved by
+IK, and compared with the true joint angles. When the prediction stage is installed, a small LSTM+MSK is
+trained on the walking and evaluated beside the constant-velocity baseline.
+
+Writes into the output folder (a new ``run-<time>`` subfolder when it already holds results): ``model.osim``,
+``raw/<trial>/*.txt`` (simulated Xsens exports), ``<trial>_truth.mot``, ``<trial>_orientations.sto``,
+``model_calibrated.osim``, ``ik_<trial>.mot`` (+ ``_orientationErrors.sto``), ``joint_angles_<trial>.png``
+and ``summary.txt``.
 """
 
 from __future__ import annotations
@@ -13,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from imukin.io import write_mot, write_sto
+from imukin.io import read_mot, write_mot, write_sto
 from imukin.io._files import atomic_write_text
-from imukin.io.storage import read_mot
 
 __all__ = ["run_demo", "JOINTS"]
 
@@ -31,61 +37,82 @@ def _out_dir(base: Path) -> Path:
 
 def _forward_axis(model, sensor: str) -> str:
     """The base IMU axis that points most nearly along its body's +X (what a user reads off the mounting)."""
-    node = model.nodes[model.frame_index(sensor)]
-    R = node.ops[0].R
+    R = model.nodes[model.frame_index(sensor)].ops[0].R
     k = int(np.argmax(np.abs(R[0])))
     return ("" if R[0, k] > 0 else "-") + "xyz"[k]
 
 
-def run_demo(output="imukin-demo", seed: int = 1, walk_s: float = 10.0, static_s: float = 2.0,
-             noise_deg: float = 0.5, heading_deg: float = 25.0) -> list[str]:
+def run_demo(output="imukin-demo", seed: int = 1, walk_s: float = 10.0, static_s: float = 3.0,
+             noise: str = "mems-industrial", predict: bool = True) -> list[str]:
     from rich.progress import Progress
+    from imukin.io import read_xsens_mapping, read_xsens_trial
     from imukin.model import load_osim
-    from imukin.simulate import GaitParams, lower_limb_osim, simulate_orientations, trial
-    from imukin.workflow import native_calibrate, native_ik
+    from imukin.simulate import (GaitParams, SimulationSettings, lower_limb_osim, simulate_imu, sit_to_stand, trial,
+                                 write_xsens)
+    from imukin.workflow import fuse_table, native_calibrate, native_ik
 
     out = _out_dir(Path(output))
     out.mkdir(parents=True, exist_ok=True)
-    lines = []
+    lines: list[str] = []
     with Progress(transient=True) as prog:
-        task = prog.add_task("demo", total=6)
-        truth_model_path = out / "model_with_true_imus.osim"
-        atomic_write_text(truth_model_path, lower_limb_osim(1.75, 75.0, imus=True))
+        task = prog.add_task("simulating", total=7)
+        atomic_write_text(out / "model_with_true_imus.osim", lower_limb_osim(1.75, 75.0, imus=True))
         atomic_write_text(out / "model.osim", lower_limb_osim(1.75, 75.0, imus=False))
-        truth_model = load_osim(truth_model_path)
-        prog.update(task, advance=1, description="simulating")
-        motion = trial(static_s=static_s, walk_s=walk_s, rate_hz=100.0, params=GaitParams(seed=seed))
-        motion.name = "truth"
-        write_mot(motion, out / "truth.mot")
-        sensors = [n.name for n in truth_model.nodes if n.name.endswith("_imu")]
-        so = (-np.pi / 2, 0.0, 0.0)
-        table = simulate_orientations(truth_model, motion, sensors, heading_deg=heading_deg, sensor_to_opensim_rad=so,
-                                      noise_deg=noise_deg, seed=seed)
-        write_sto(table, out / "orientations.sto")
-        prog.update(task, advance=1, description="calibrating")
-        axis = _forward_axis(truth_model, "pelvis_imu")
-        cal = native_calibrate(out / "model.osim", out / "orientations.sto", out / "model_calibrated.osim",
-                               base_imu="pelvis_imu", base_heading=axis, sensor_to_opensim_deg=np.degrees(so),
-                               static_window_s=(0.0, static_s * 0.75))
+        truth_model = load_osim(out / "model_with_true_imus.osim")
+        motions = {"walk": trial(static_s=static_s, walk_s=walk_s, rate_hz=100.0, params=GaitParams(seed=seed)),
+                   "sit_to_stand": sit_to_stand(100.0, repetitions=2)}
+        settings = SimulationSettings(noise=noise, seed=seed, gyro_sampling="interval-mean",
+                                      mounting_rotation_sd_deg=0.0)
+        for name, motion in motions.items():
+            motion.name = f"{name}_truth"
+            write_mot(motion, out / f"{name}_truth.mot")
+            sim = simulate_imu(truth_model, motion, settings=settings)
+            write_xsens(sim.measured, out / "raw" / name, trial_prefix=f"MT_demo_{name}")
+        prog.update(task, advance=1, description="reading + fusing (VQF 9D)")
+        for name in motions:
+            mapping = read_xsens_mapping(out / "raw" / name / f"MT_demo_{name}_mappings.xml")
+            raw = read_xsens_trial(mapping, out / "raw" / name)
+            fused, _ = fuse_table(raw, "vqf")
+            write_sto(fused, out / f"{name}_orientations.sto")
+        prog.update(task, advance=2, description="calibrating")
+        cal = native_calibrate(out / "model.osim", out / "walk_orientations.sto", out / "model_calibrated.osim",
+                               base_imu="pelvis_imu", base_heading=_forward_axis(truth_model, "pelvis_imu"),
+                               sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, static_s * 0.8))
         lines += cal.lines + (cal.refinement.report_lines() if cal.refinement else [])
-        prog.update(task, advance=2, description="inverse kinematics")
-        ik = native_ik(out / "model_calibrated.osim", out / "orientations.sto", out / "ik.mot")
-        lines += ik.lines
-        prog.update(task, advance=1, description="report")
-        est = read_mot(out / "ik.mot")
-        rows = []
-        for j in JOINTS:
-            d = est.column(j) - motion.column(j)
-            rows.append((j, float(np.sqrt(np.mean(d ** 2))), float(np.abs(d).max())))
-        _plot(out / "joint_angles.png", motion, est)
-        prog.update(task, advance=1)
-    table_lines = [f"{'joint':<18s} {'RMSE [deg]':>10s} {'max [deg]':>10s}"] + \
-                  [f"{j:<18s} {r:10.3f} {m:10.3f}" for j, r, m in rows]
-    atomic_write_text(out / "summary.txt", "\n".join(lines + [""] + table_lines) + "\n")
-    return lines + [""] + table_lines + ["", f"results in {out}/ (joint_angles.png, ik.mot, summary.txt, ...)"]
+        prog.update(task, advance=1, description="inverse kinematics")
+        rows = {}
+        for name, motion in motions.items():
+            ik = native_ik(out / "model_calibrated.osim", out / f"{name}_orientations.sto", out / f"ik_{name}.mot")
+            lines += [f"[{name}] " + s for s in ik.lines]
+            est = read_mot(out / f"ik_{name}.mot")
+            rows[name] = [(j, float(np.sqrt(np.mean((est.column(j) - motion.column(j)) ** 2))),
+                           float(np.abs(est.column(j) - motion.column(j)).max())) for j in JOINTS]
+            _plot(out / f"joint_angles_{name}.png", motion, est, name)
+        prog.update(task, advance=1, description="prediction")
+        pred_lines = _prediction(out, motions["walk"], read_mot(out / "ik_walk.mot")) if predict else []
+        prog.update(task, advance=2)
+    table = [f"{'joint':<18s}" + "".join(f"{n + ' RMSE':>20s}{'max':>8s}" for n in rows)]
+    for k, j in enumerate(JOINTS):
+        table.append(f"{j:<18s}" + "".join(f"{rows[n][k][1]:20.2f}{rows[n][k][2]:8.2f}" for n in rows))
+    head = [f"simulated subject (seed {seed}), 8 IMUs, noise '{noise}', Xsens exports -> VQF 9D -> calibration -> IK"]
+    atomic_write_text(out / "summary.txt", "\n".join(head + lines + [""] + table + [""] + pred_lines) + "\n")
+    return head + lines + ["", "joint-angle error against the truth [deg]:"] + table + [""] + pred_lines + \
+        ["", f"results in {out}/ (joint_angles_*.png, ik_*.mot, summary.txt, raw/ ...)"]
 
 
-def _plot(path: Path, truth, est):
+def _prediction(out: Path, truth, est) -> list[str]:
+    """A small LSTM+MSK on the IMU-derived walking angles, 100 ms ahead, against the baselines."""
+    try:
+        from imukin.predict import demo_prediction
+    except ImportError:
+        return ["prediction: imukin.predict is not available in this build"]
+    try:
+        return demo_prediction(out, truth, est)
+    except Exception as exc:  # the demo must still finish; the error is shown, not hidden
+        return [f"prediction failed: {exc}"]
+
+
+def _plot(path: Path, truth, est, title: str):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -95,14 +122,14 @@ def _plot(path: Path, truth, est):
             ax = axes[row, col]
             name = f"{j}_{side}"
             ax.plot(truth.time_s, truth.column(name), "k-", lw=1.5, label="truth")
-            ax.plot(est.time_s, est.column(name), "C1--", lw=1.2, label="imukin IK")
+            ax.plot(est.time_s, est.column(name), "C1--", lw=1.2, label="imukin (raw IMU -> VQF -> IK)")
             ax.set_title(name)
             ax.set_ylabel("deg")
             ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right")
+    axes[0, 0].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("time [s]")
-    fig.suptitle("imukin demo: simulated walking, estimated against true joint angles")
+    fig.suptitle(f"imukin demo ({title}): estimated against true joint angles")
     fig.tight_layout()
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)
