@@ -64,11 +64,11 @@ def test_ik_cli_method_option(tmp_path):
     from imukin.cli.main import main
     from imukin.io import read_mot
     from imukin.simulate.demo import run_demo
-    run_demo(tmp_path / "d", walk_s=3.0)
+    run_demo(tmp_path / "d", walk_s=3.0, predict=False)
     d = tmp_path / "d"
     for m in ("euler", "generalized", "riemannian"):
-        assert main(["ik", "--model", str(d / "model_calibrated.osim"), "--orientations", str(d / "orientations.sto"),
+        assert main(["ik", "--model", str(d / "model_calibrated.osim"), "--orientations", str(d / "walk_orientations.sto"),
                      "--method", m, "-o", str(tmp_path / f"{m}.mot")]) == 0
-        est, truth = read_mot(tmp_path / f"{m}.mot"), read_mot(d / "truth.mot")
+        est, truth = read_mot(tmp_path / f"{m}.mot"), read_mot(d / "walk_truth.mot")
         rms = np.sqrt(np.mean((est.column("knee_angle_r") - truth.column("knee_angle_r")) ** 2))
         assert rms < 2.0, (m, rms)
