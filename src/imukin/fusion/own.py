@@ -66,6 +66,7 @@ import numpy as np
 from numba import njit
 
 from imukin.errors import InputError
+from imukin.fusion.vqf_ref import VQFParams
 
 __all__ = ["OwnParams", "OwnResult", "OwnFilter", "own_batch", "own_offline"]
 
@@ -108,65 +109,16 @@ NS = 92
 # parameters and results
 # ---------------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class OwnParams:
+class OwnParams(VQFParams):
     """Tuning of :func:`own_batch`, :class:`OwnFilter` and :func:`own_offline`.
 
-    The names are VQF's (``VQFParams``) in snake case, with the same meaning and units (Laidig & Seel
-    2023 and the ``vqf`` documentation); the defaults are VQF's except ``tau_mag`` (VQF 9 s) and the
-    imukin additions at the end, see the module docstring. ``OwnParams.vqf()`` gives VQF exactly.
+    VQF's parameters (:class:`imukin.fusion.vqf_ref.VQFParams`, same names, meanings and units; Laidig &
+    Seel 2023) with VQF's defaults except ``tau_mag`` (VQF 9 s), plus the imukin additions below (see the
+    module docstring). ``OwnParams.vqf()`` gives VQF exactly.
     """
 
-    #: time constant of the accelerometer low-pass filter in the almost-inertial frame, s
-    #: (larger: less influence of linear acceleration, slower inclination correction)
-    tau_acc: float = 3.0
-    #: time constant of the magnetometer heading correction, s
+    #: time constant of the magnetometer heading correction, s (VQF: 9)
     tau_mag: float = 12.0
-    #: gyroscope bias estimation during motion (from the inclination correction)
-    motion_bias_est: bool = True
-    #: rest detection and gyroscope bias estimation during rest
-    rest_bias_est: bool = True
-    #: magnetic disturbance detection and rejection
-    mag_dist_rejection: bool = True
-    #: initial standard deviation of the bias estimate, deg/s
-    bias_sigma_init: float = 0.5
-    #: time in which the bias standard deviation grows from 0 to 0.1 deg/s, s
-    bias_forgetting_time: float = 100.0
-    #: maximum bias (and bias-update disagreement) magnitude per axis, deg/s
-    bias_clip: float = 2.0
-    #: standard deviation of the motion bias measurement, deg/s
-    bias_sigma_motion: float = 0.1
-    #: forgetting factor of the (unobservable) vertical bias component during motion, relative
-    bias_vertical_forgetting_factor: float = 0.0001
-    #: standard deviation of the rest bias measurement, deg/s
-    bias_sigma_rest: float = 0.03
-    #: time the rest thresholds must be met before rest is detected, s
-    rest_min_t: float = 1.5
-    #: time constant of the rest-detection low-pass filters, s
-    rest_filter_tau: float = 0.5
-    #: rest threshold on the gyroscope deviation from its low-pass, deg/s
-    rest_th_gyr: float = 2.0
-    #: rest threshold on the accelerometer deviation from its low-pass, m/s^2
-    rest_th_acc: float = 0.5
-    #: time constant of the low-pass of the current magnetic norm and dip, s
-    mag_current_tau: float = 0.05
-    #: time constant of the adaptation of the reference norm and dip, s
-    mag_ref_tau: float = 20.0
-    #: relative threshold on the magnetic norm for disturbance detection, relative
-    mag_norm_th: float = 0.1
-    #: threshold on the magnetic dip angle for disturbance detection, deg
-    mag_dip_th: float = 10.0
-    #: time a new magnetic field must be stable (during motion) before it is accepted, s
-    mag_new_time: float = 20.0
-    #: as ``mag_new_time`` for the first field after start, s
-    mag_new_first_time: float = 5.0
-    #: minimum angular rate for ``mag_new_time`` to count, deg/s
-    mag_new_min_gyr: float = 20.0
-    #: time the field must be undisturbed before the magnetometer is used again, s
-    mag_min_undisturbed_time: float = 0.5
-    #: maximum time the magnetometer is ignored during a disturbance, s
-    mag_max_rejection_time: float = 60.0
-    #: gain reduction after ``mag_max_rejection_time`` and rate of the rejection-time recovery, relative
-    mag_rejection_factor: float = 2.0
     #: imukin addition: the first magnetic reference may also be accepted while at rest (VQF requires
     #: ``mag_new_min_gyr`` of rotation, so a recording that starts at rest runs its first motion with an
     #: unverified field at reduced gain instead of rejecting disturbances)
@@ -181,6 +133,9 @@ class OwnParams:
         """Exactly VQF's algorithm and defaults (imukin's additions off); ``overrides`` as keywords."""
         base = cls(tau_mag=9.0, mag_first_ref_at_rest=False, offline_tau_mag=None, offline_reject_either=False)
         return replace(base, **overrides)
+
+    def __post_init__(self):  # VQFParams' checks do not know the optional offline_tau_mag
+        self.check()
 
     def check(self) -> None:
         for f in fields(self):
