@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 
 from imukin.fusion.strapdown import (N_COMMON, S_INIT, StreamBase, check_positive, exp_rotate, gain_from_tau,
-                                     initialise, inputs_ok, new_state, normalize_q, qmul, qrot)
+                                     run_quat_kernel, initialise, inputs_ok, new_state, normalize_q, qmul, qrot)
 
 __all__ = ["ComplementaryParams", "ComplementaryFilter", "run_complementary"]
 
@@ -104,12 +104,7 @@ def _run(gyr, acc, mag, has_mag, p, s, w, quat):
 
 def run_complementary(gyr, acc, mag, rate_hz: float, q0, params: ComplementaryParams) -> dict:
     """Batch kernel on validated (N,3) float64 arrays; use :func:`imukin.fusion.estimate`."""
-    s = new_state(N_COMMON, q0)
-    quat = np.empty((gyr.shape[0], 4))
-    has_mag = mag is not None
-    _run(gyr, acc, mag if has_mag else np.zeros((1, 3)), has_mag, params.vector(1.0 / rate_hz), s,
-         np.zeros(1), quat)
-    return {"quat": quat}
+    return run_quat_kernel(_run, gyr, acc, mag, rate_hz, q0, params)
 
 
 class ComplementaryFilter(StreamBase):
@@ -120,8 +115,6 @@ class ComplementaryFilter(StreamBase):
     def __init__(self, rate_hz, params: ComplementaryParams | None = None, q0=None):
         super().__init__(rate_hz, ComplementaryParams() if params is None else params, q0)
 
-    def _param_vector(self, params, dt):
-        return params.vector(dt)
 
     def _kernel(self):
         return _update1

@@ -312,8 +312,6 @@ class EKFFilter(StreamBase):
     def __init__(self, rate_hz, params: EKFParams | None = None, q0=None):
         super().__init__(rate_hz, EKFParams() if params is None else params, q0)
 
-    def _param_vector(self, params, dt):
-        return params.vector(dt)
 
     def _kernel(self):
         return _update1

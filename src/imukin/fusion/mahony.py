@@ -157,8 +157,6 @@ class MahonyFilter(StreamBase):
     def __init__(self, rate_hz, params: MahonyParams | None = None, q0=None):
         super().__init__(rate_hz, MahonyParams() if params is None else params, q0)
 
-    def _param_vector(self, params, dt):
-        return params.vector(dt)
 
     def _kernel(self):
         return _update1

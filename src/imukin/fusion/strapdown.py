@@ -298,7 +298,10 @@ class StreamBase:
         self._stepf = self._kernel()
         self.reset()
 
-    # subclasses: _param_vector(params, dt) -> np.ndarray; _kernel() -> njit step; _init_state(s)
+    # subclasses: _kernel() -> njit step; optionally _param_vector(params, dt) and _init_state(s)
+
+    def _param_vector(self, params, dt):
+        return params.vector(dt)
     def _init_state(self, s: np.ndarray) -> None:
         pass
 
@@ -347,14 +350,19 @@ class StrapdownParams:
         return np.array([dt])
 
 
-def run_strapdown(gyr, acc, mag, rate_hz: float, q0, params: StrapdownParams) -> dict:
-    """Batch kernel on validated (N,3) float64 arrays; use :func:`imukin.fusion.estimate`."""
-    dt = 1.0 / rate_hz
+def run_quat_kernel(run, gyr, acc, mag, rate_hz: float, q0, params) -> dict:
+    """Drive a filter's batch kernel ``run(gyr, acc, mag, has_mag, p, state, work, quat)`` on validated (N,3)
+    float64 arrays (mag None: 6D); the common part of the filters that only return a quaternion."""
     s = new_state(N_COMMON, q0)
     quat = np.empty((gyr.shape[0], 4))
     has_mag = mag is not None
-    _run(gyr, acc, mag if has_mag else np.zeros((1, 3)), has_mag, params.vector(dt), s, np.zeros(1), quat)
+    run(gyr, acc, mag if has_mag else np.zeros((1, 3)), has_mag, params.vector(1.0 / rate_hz), s, np.zeros(1), quat)
     return {"quat": quat}
+
+
+def run_strapdown(gyr, acc, mag, rate_hz: float, q0, params: StrapdownParams) -> dict:
+    """Batch kernel on validated (N,3) float64 arrays; use :func:`imukin.fusion.estimate`."""
+    return run_quat_kernel(_run, gyr, acc, mag, rate_hz, q0, params)
 
 
 class StrapdownFilter(StreamBase):
@@ -364,9 +372,6 @@ class StrapdownFilter(StreamBase):
 
     def __init__(self, rate_hz, params: StrapdownParams | None = None, q0=None):
         super().__init__(rate_hz, StrapdownParams() if params is None else params, q0)
-
-    def _param_vector(self, params, dt):
-        return params.vector(dt)
 
     def _kernel(self):
         return _update1
