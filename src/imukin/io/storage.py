@@ -184,7 +184,13 @@ def read_mot(path: str | os.PathLike) -> MotionTable:
     path = Path(path)
     header, labels, lines, start = _split_header(path)
     t, cells = _parse_rows(lines, start, labels, path, 1)
-    in_deg = header.get("inDegrees", "no").strip().lower() in ("yes", "true", "1")
+    if "inDegrees" in header:
+        in_deg = header["inDegrees"].strip().lower() in ("yes", "true", "1")
+    else:  # OpenSim's Storage assumes degrees too ("assuming rotations in Degrees")
+        import warnings
+        in_deg = True
+        warnings.warn(f"{path}: no inDegrees line in the header; rotations read as degrees, as OpenSim does",
+                      stacklevel=2)
     return MotionTable(t, labels[1:], cells[:, :, 0], in_degrees=in_deg, header=header,
                        name=header.get("name", path.stem))
 
