@@ -1,0 +1,109 @@
+"""Real-time prediction, one frame at a time.
+
+``sp = StreamingPredictor("MODEL_DIR")`` (or a :class:`~imukin.predict.io.Predictor`);
+``y = sp.step(frame)`` takes one frame of inputs at the model's rate and returns the (H, J) predicted
+angles [deg] (horizons x joints, as ``sp.horizons_ms`` x ``sp.joints``). The LSTM's hidden state (the
+ANN's window) is kept between steps, so feeding a recording frame by frame gives the same numbers as
+the batch :meth:`Predictor.predict` over it (up to float32 rounding). Before ``window`` frames an ANN
+returns NaN and an LSTM an estimate from a partly warmed-up state (``sp.ready`` tells).
+
+Inputs: for ``lstm-msk``/``ann-msk`` the IMU-derived angles [deg] of ``sp.input_joints`` (an array,
+or a dict by name via :meth:`step_angles`); for ``lstm-raw`` the (S, 4) orientation quaternions of
+``sp.sensors`` (made sign-continuous here as in training). With ``input_rate_hz`` a whole multiple of
+the model's rate, only every k-th call updates the model; the others return the last prediction.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from imukin.errors import InputError
+
+__all__ = ["StreamingPredictor"]
+
+
+class StreamingPredictor:
+    def __init__(self, predictor, *, input_rate_hz: float | None = None, threads: int | None = 1):
+        import torch
+        if isinstance(predictor, (str, Path)):
+            from imukin.predict.io import load_predictor
+            predictor = load_predictor(predictor)
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        self.predictor = predictor
+        self.module = predictor.module
+        self._torch = torch
+        meta = predictor.metadata
+        self.joints = list(meta["joints"])
+        self.horizons_ms = [float(h) for h in meta["horizons_ms"]]
+        self.window = int(meta["window_samples"])
+        self.model_type = meta["model_type"]
+        self.input_joints = list(meta.get("input_joints") or [])
+        self.sensors = list(meta.get("sensors") or [])
+        self.n_features = len(meta["input_features"])
+        self.every = 1
+        if input_rate_hz is not None:
+            k = float(input_rate_hz) / predictor.rate_hz
+            if k < 1 - 1e-9 or abs(k - round(k)) > 1e-6:
+                raise InputError(f"input rate {input_rate_hz:g} Hz is not a whole multiple of the model's "
+                                 f"{predictor.rate_hz:g} Hz")
+            self.every = int(round(k))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the past (a new recording)."""
+        self.state = self.module.init_state()
+        self.frames = 0
+        self._calls = 0
+        self._last_q = None
+        self.last = np.full((len(self.horizons_ms), len(self.joints)), np.nan)
+
+    @property
+    def ready(self) -> bool:
+        """Whether a full window of frames has been seen."""
+        return self.frames >= self.window
+
+    def _frame(self, frame) -> np.ndarray:
+        x = np.asarray(frame, dtype=np.float64)
+        if self.model_type == "lstm-raw":
+            q = x.reshape(-1, 4) if x.size == 4 * len(self.sensors) else None
+            if q is None:
+                raise InputError(f"step() takes ({len(self.sensors)}, 4) quaternions of {', '.join(self.sensors)}, "
+                                 f"got shape {x.shape}")
+            q = q.copy()
+            if self._last_q is None:
+                q[q[:, 0] < 0] *= -1.0
+            else:
+                q[np.sum(q * self._last_q, axis=1) < 0] *= -1.0
+            self._last_q = q
+            x = q.reshape(-1)
+        elif x.shape != (self.n_features,):
+            raise InputError(f"step() takes {self.n_features} angles [deg] ({', '.join(self.input_joints)}), "
+                             f"got shape {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise InputError("input frame has missing values (NaN)",
+                             hint="fill the gap before streaming it, or reset() and restart after the gap")
+        return x
+
+    def step(self, frame) -> np.ndarray:
+        """Predictions (H, J) [deg] after this frame."""
+        self._calls += 1
+        if (self._calls - 1) % self.every:
+            return self.last
+        x = self._frame(frame)
+        torch = self._torch
+        with torch.inference_mode():
+            y, self.state = self.module.step(torch.from_numpy(x.astype(np.float32)), self.state)
+        self.frames += 1
+        self.last = y.numpy().astype(float)
+        return self.last
+
+    def step_angles(self, angles: dict) -> np.ndarray:
+        """:meth:`step` with the input angles by joint name."""
+        try:
+            return self.step([angles[j] for j in self.input_joints])
+        except KeyError as exc:
+            raise InputError(f"frame has no angle for joint {exc.args[0]!r} (needs: {', '.join(self.input_joints)})") \
+                from None
