@@ -35,3 +35,7 @@ def __getattr__(name):
         mod = importlib.import_module(f"imukin.predict.{_LAZY[name]}")
         return getattr(mod, "train" if name == "train_predictor" else name)
     raise AttributeError(f"module 'imukin.predict' has no attribute {name!r}")
+
+from imukin.predict.demo import demo_prediction  # noqa: E402
+
+__all__ = list(__all__) + ["demo_prediction"]
