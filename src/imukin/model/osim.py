@@ -250,7 +250,7 @@ def _axis_rot(axis: np.ndarray, ang: np.ndarray) -> np.ndarray:
     x, y, z = axis
     c, s = np.cos(ang), np.sin(ang)
     C = 1 - c
-    R = np.empty(ang.shape + (3, 3))
+    R = np.empty(np.shape(ang) + (3, 3))
     R[..., 0, 0] = c + x * x * C
     R[..., 0, 1] = x * y * C - z * s
     R[..., 0, 2] = x * z * C + y * s

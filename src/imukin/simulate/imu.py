@@ -66,7 +66,7 @@ import numpy as np
 
 from imukin.errors import InputError, ModelError
 from imukin.io.table import ImuTable, MotionTable, SensorData
-from imukin.model.osim import OP_FIXED, OP_ROT, Model, load_osim
+from imukin.model.osim import OP_FIXED, OP_ROT, Model, _axis_rot, load_osim
 from imukin.rotation import matrix_to_quat, quat_continuous
 from imukin.simulate.magnetic import EarthField, MagneticField
 from imukin.simulate.noise import (G0, NoiseModel, SoftTissueArtefact, apply_triad, jittered_stamps,
@@ -427,24 +427,6 @@ class FrameKinematics:
         return FrameKinematics(self.R.copy(), self.p + r, self.w.copy(), self.alpha.copy(), self.v + vr + wr,
                                self.a + ddd[:, None] * u + 2 * np.cross(self.w, vr) + np.cross(self.alpha, r)
                                + np.cross(self.w, wr))
-
-
-def _axis_rot(axis: np.ndarray, ang: np.ndarray) -> np.ndarray:
-    """Rodrigues: (N,) angles about a unit axis -> (N,3,3)."""
-    x, y, z = axis
-    c, s = np.cos(ang), np.sin(ang)
-    C = 1 - c
-    R = np.empty(np.shape(ang) + (3, 3))
-    R[..., 0, 0] = c + x * x * C
-    R[..., 0, 1] = x * y * C - z * s
-    R[..., 0, 2] = x * z * C + y * s
-    R[..., 1, 0] = y * x * C + z * s
-    R[..., 1, 1] = c + y * y * C
-    R[..., 1, 2] = y * z * C - x * s
-    R[..., 2, 0] = z * x * C - y * s
-    R[..., 2, 1] = z * y * C + x * s
-    R[..., 2, 2] = c + z * z * C
-    return R
 
 
 def frame_kinematics(model: Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
