@@ -133,8 +133,17 @@ def _write_ik(res: IKResult, mot, err, overwrite, header):
     write_mot(res.errors_table(), err, overwrite=overwrite)
 
 
-def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=False, progress=None) -> IKOutcome:
-    """``imukin opensense ik``: IMUInverseKinematicsTool from its setup file (missing time range = whole trial)."""
+def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=False, progress=None,
+                 solver: str = "opensense") -> IKOutcome:
+    """``imukin opensense ik``: IMUInverseKinematicsTool from its setup file (missing time range = whole trial).
+
+    solver: "opensense" (default) reproduces OpenSense's own per-frame IPOPT solve, so the answers are
+    OpenSense's, including where it stops short of the minimum and the drift of coordinates no sensor moves
+    (:class:`imukin.ik.assembler.OpenSenseIK`); "exact" gives the exact minimum of the same cost at ~100x
+    OpenSense's speed (:class:`imukin.ik.OrientationIK`, unobserved coordinates at the middle of their range).
+    """
+    if solver not in ("opensense", "exact"):
+        raise ConfigError(f"solver must be 'opensense' or 'exact', not {solver!r}")
     st = read_ik_setup(setup_path)
     mpath = Path(model_path) if model_path else st.model_file
     if mpath is None:
@@ -145,22 +154,53 @@ def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=Fal
     table = read_orientations(st.orientations_file)
     sensors, skipped = _model_sensors(model, table, st.orientations_file)
     mask = _time_mask(table.time_s, st.time_range, st.path)
-    res, fps = _run_ik(model, table, sensors, space_fixed_xyz(st.sensor_to_opensim_rad), mask, st.weights,
-                       IKSettings(unobserved="range_center"), progress)
+    R_data = space_fixed_xyz(st.sensor_to_opensim_rad)
+    exact, fps_exact = _run_ik(model, table, sensors, R_data, mask, st.weights,
+                               IKSettings(unobserved="range_center"), None if solver == "opensense" else progress)
+    if solver == "opensense":
+        import time
+        from imukin.ik.assembler import OpenSenseIK
+        R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
+        t = time.perf_counter()
+        res = OpenSenseIK(model, sensors, st.weights).solve(table.time_s[mask], R, progress=progress)
+        fps = mask.sum() / max(time.perf_counter() - t, 1e-9)
+    else:
+        res, fps = exact, fps_exact
     rdir = Path(results_dir) if results_dir else st.results_directory
     mot, err = ik_output_paths(rdir, st.orientations_file)
-    _write_ik(res, mot, err, overwrite, {"imukin_mode": "opensense"})
-    lines = [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s",
+    _write_ik(res, mot, err, overwrite, {"imukin_mode": "opensense", "imukin_solver": solver})
+    lines = [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s "
+             f"({'OpenSense' if solver == 'opensense' else 'exact'} solver)",
              f"orientation error RMS {np.degrees(np.sqrt(np.nanmean(res.errors_rad**2))):.3f} deg, max "
              f"{np.degrees(np.nanmax(res.errors_rad)):.3f} deg"]
+    if solver == "opensense":
+        lines += _early_stop_lines(res, exact, fps_exact)
     if not st.time_range_given:
         lines.append("no <time_range> in the setup: solved the whole trial (OpenSim 4.6 would stop at 2 s)")
     if res.unobserved:
-        lines.append(f"unobserved (no sensor moves them; held at the middle of their range as OpenSense's solver "
-                     f"drifts them): {', '.join(res.unobserved)}")
+        how = ("they drift towards mid-range as in OpenSense" if solver == "opensense"
+               else "held at the middle of their range, where OpenSense's solver drifts them")
+        lines.append(f"unobserved (no sensor moves them; {how}): {', '.join(res.unobserved)}")
+    lines += res.notes
     if skipped:
         lines.append(f"data columns without a model frame, ignored: {', '.join(skipped)}")
     return IKOutcome(res, mot, err, fps, lines)
+
+
+def _early_stop_lines(res: IKResult, exact: IKResult, fps_exact: float, tol: float = 1e-6) -> list[str]:
+    """What OpenSense's early stops cost: frames whose cost is above the exact minimum, and by how much."""
+    gap = res.cost - exact.cost
+    late = np.flatnonzero(gap > tol)
+    if late.size == 0:
+        return [f"OpenSense's solver reached the minimum on every frame (within {tol:g} of the exact cost)"]
+    names = [c for c in res.free if c not in res.unobserved]
+    idx = [res.coordinate_names.index(c) for c in names]
+    d = np.abs(res.q[late][:, idx] - exact.q[late][:, idx])
+    d[:, res.rotational[idx]] = np.degrees(d[:, res.rotational[idx]])
+    k = int(np.argmax(d.max(axis=0)))
+    return [f"OpenSense's solver stopped short of the minimum on {late.size} of {gap.size} frames "
+            f"(cost up to {gap.max():.2g} above it; {names[k]} up to {d[:, k].max():.2f} deg away); "
+            f"--solver exact gives the minimum at {fps_exact:,.0f} frames/s"]
 
 
 def native_calibrate(model_path, orientations_path, output, *, base_imu=None, base_heading="z",

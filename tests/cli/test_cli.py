@@ -28,9 +28,11 @@ def test_opensense_calibrate_then_ik_matches_reference(example_dir):
     assert out.exists() and err.exists()
     ours, ref = read_mot(out), read_mot(need(REFERENCE / "ik_7.25-15s.mot"))
     assert ours.values.shape == ref.values.shape and ours.in_degrees
-    for lab in ("hip_flexion_r", "knee_angle_r", "ankle_angle_l", "pelvis_rotation"):
-        d = ours.column(lab) - ref.column(lab)
-        assert np.sqrt(np.mean(d ** 2)) < 0.25 and np.abs(d).max() < 1.0
+    # every coordinate, the arms no sensor moves included (the setup's -1.570796 against the reference's -pi/2
+    # moves OpenSense itself by up to 0.12 deg)
+    for lab in ref.labels:
+        d = ours.column(lab) - (np.degrees(ref.column(lab)) if lab.endswith("_beta") else ref.column(lab))
+        assert np.sqrt(np.mean(d ** 2)) < 0.25 and np.abs(d).max() < 1.0, lab
     # coupled coordinate written in degrees (OpenSim 4.6 leaves it in radians)
     np.testing.assert_allclose(ours.column("knee_angle_r_beta"), ours.column("knee_angle_r"), atol=1e-9)
     # a second run must not clobber the first
@@ -42,18 +44,19 @@ def test_missing_time_range_means_whole_trial(example_dir):
     s = (example_dir / "myIMUIK_Setup.xml").read_text().replace("<time_range>7.25 15</time_range>", "")
     (example_dir / "myIMUIK_Setup.xml").write_text(s)
     assert main(["opensense", "calibrate", str(example_dir / "myIMUPlacer_Setup.xml")]) == 0
-    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"), "--results-dir", str(example_dir / "r")]) == 0
+    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"), "--results-dir", str(example_dir / "r"),
+                 "--solver", "exact"]) == 0
     assert read_mot(example_dir / "r" / "ik_MT_012005D6_009-001_orientations.mot").values.shape[0] == 2432
 
 
 def test_calibrated_model_runs_in_opensim(example_dir, opensim):
-    """OpenSim 4.6 loads imukin's calibrated model and its IK on it gives imukin's angles."""
+    """OpenSim 4.6 loads imukin's calibrated model and its IK on it gives imukin's angles, every coordinate."""
     assert main(["opensense", "calibrate", str(example_dir / "myIMUPlacer_Setup.xml"), "-o",
                  str(example_dir / "cal.osim")]) == 0
     tool = opensim.IMUInverseKinematicsTool()
     tool.set_model_file(str(example_dir / "cal.osim"))
     tool.set_orientations_file(str(example_dir / "MT_012005D6_009-001_orientations.sto"))
-    tool.set_sensor_to_opensim_rotations(opensim.Vec3(-np.pi / 2, 0, 0))
+    tool.set_sensor_to_opensim_rotations(opensim.Vec3(-1.570796, 0, 0))  # as in the setup file
     tool.set_time_range(0, 7.25)
     tool.set_time_range(1, 8.25)
     tool.set_results_directory(str(example_dir / "osim"))
@@ -64,8 +67,16 @@ def test_calibrated_model_runs_in_opensim(example_dir, opensim):
     assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"), "--model", str(example_dir / "cal.osim"),
                  "--results-dir", str(example_dir / "ours")]) == 0
     ours = read_mot(example_dir / "ours" / "ik_MT_012005D6_009-001_orientations.mot")
+    assert ours.values.shape == ref.values.shape
+    for lab in ref.labels:
+        d = ours.column(lab) - (np.degrees(ref.column(lab)) if lab.endswith("_beta") else ref.column(lab))
+        assert np.abs(d).max() < 1e-3, lab
+    # the exact solver: same cost minimum where OpenSense converged, lower cost where it stopped early
+    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"), "--model", str(example_dir / "cal.osim"),
+                 "--results-dir", str(example_dir / "exact"), "--solver", "exact"]) == 0
+    ex = read_mot(example_dir / "exact" / "ik_MT_012005D6_009-001_orientations.mot")
     for lab in ("hip_flexion_r", "hip_adduction_l", "knee_angle_r", "ankle_angle_r", "lumbar_extension"):
-        d = ours.column(lab) - ref.column(lab)
+        d = ex.column(lab) - ref.column(lab)
         assert np.sqrt(np.mean(d ** 2)) < 0.25 and np.abs(d).max() < 1.0, lab
 
 

@@ -60,7 +60,7 @@ def cmd_os_ik(a):
     from imukin.workflow import opensense_ik
     prog, cb = _progress("IK")
     with prog if prog else _null():
-        out = opensense_ik(a.setup, a.model, a.results_dir, overwrite=a.overwrite, progress=cb)
+        out = opensense_ik(a.setup, a.model, a.results_dir, overwrite=a.overwrite, progress=cb, solver=a.solver)
     return out.lines + [f"joint angles -> {out.mot_path}", f"orientation errors -> {out.errors_path}"]
 
 
@@ -189,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("setup")
     c.add_argument("--model")
     c.add_argument("--results-dir")
+    c.add_argument("--solver", choices=("opensense", "exact"), default="opensense",
+                   help="opensense (default): OpenSense's own IPOPT solve, same answers frame by frame; "
+                        "exact: the exact minimum of the same cost, ~100x faster")
     c.add_argument("--overwrite", action="store_true")
     c.set_defaults(func=cmd_os_ik)
 

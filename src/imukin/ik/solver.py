@@ -51,7 +51,8 @@ class IKSettings:
 class IKResult:
     """IK output. q: (N, n_coord) in rad / m (all model coordinates, model order);
     errors_rad: (N, S) sensor orientation errors (NaN where no measurement);
-    cost: (N,) OpenSense cost at the solution; iterations: (N,)."""
+    cost: (N,) OpenSense cost at the solution; iterations: (N,); notes: what
+    the solver wants the user to know (frames held, frames not converged)."""
 
     time_s: np.ndarray
     q: np.ndarray
@@ -63,6 +64,7 @@ class IKResult:
     iterations: np.ndarray
     free: list[str]
     unobserved: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
     def to_motion(self, name: str = "ik") -> MotionTable:
         """Coordinates as a .mot table: every rotational coordinate (coupled ones too) in degrees."""
@@ -223,7 +225,9 @@ class OrientationIK:
         a = rotation_angle(np.einsum("nsij,nskj->nsik", Rs, Rm))
         a = np.where(valid, a, np.nan)
         w = np.where(valid, self.weights, 0.0)
-        c = np.nansum(w * a**2, axis=1) / (2 * w.sum(axis=1))
+        ws = w.sum(axis=1)
+        c = np.full(ws.shape, np.nan)
+        np.divide(np.nansum(w * a**2, axis=1), 2 * ws, out=c, where=ws > 0)
         return c, a
 
     def streaming(self, q0: np.ndarray | None = None) -> "StreamingIK":

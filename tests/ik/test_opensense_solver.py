@@ -1,0 +1,103 @@
+"""OpenSense's own solver reproduced (imukin.ik.assembler) against OpenSim 4.6's output, frame by frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from imukin.ik import IKSettings, OrientationIK
+from imukin.ik.assembler import OpenSenseIK, OpenSenseSolverSettings, simbody_q_order
+from imukin.io import read_mot, read_sto
+from imukin.model import load_osim
+from imukin.rotation import quat_to_matrix, space_fixed_xyz
+from tests.conftest import ORIENT, REFERENCE, need, reference_q
+
+
+@pytest.fixture(scope="module")
+def example():
+    model = load_osim(need(REFERENCE / "Rajagopal_2015_calibrated.osim"))
+    table = read_sto(need(ORIENT))
+    sensors = sorted(table.names, key=model.frame_index)
+    R = space_fixed_xyz([-np.pi / 2, 0, 0]) @ quat_to_matrix(table.orientations(sensors))
+    return model, table, sensors, R
+
+
+def _diff_deg(model, res, q_ref):
+    rot = np.array([c.motion_type == "rotational" for c in model.coordinates])
+    d = res.q - q_ref
+    d[:, rot] = np.degrees(d[:, rot])
+    return d
+
+
+def test_reproduces_opensense_7_25_to_15_s_frame_by_frame(example):
+    """OpenSense's window: every coordinate, arms (no sensor) and early-stopped frames included, and the cost."""
+    model, table, sensors, R = example
+    ref = read_mot(need(REFERENCE / "ik_7.25-15s.mot"))
+    mask = (table.time_s >= 7.25 - 1e-9) & (table.time_s <= 15 + 1e-9)
+    res = OpenSenseIK(model, sensors).solve(table.time_s[mask], R[mask])
+    q_ref = reference_q(model, ref)
+    d = _diff_deg(model, res, q_ref)
+    assert np.abs(d).max() < 1e-3, model.coordinate_names[int(np.argmax(np.abs(d).max(axis=0)))]
+    arms = [model.coord_index(c) for c in ("elbow_flex_r", "pro_sup_l", "arm_add_r")]
+    assert np.ptp(q_ref[:, arms], axis=0).min() > np.radians(3)  # the arms do drift in OpenSense's output
+    c_ref, _ = OrientationIK(model, sensors).cost(q_ref, R[mask])
+    np.testing.assert_allclose(res.cost, c_ref, rtol=0, atol=1e-9)
+    # OpenSense stops short of the minimum on some frames; the replica does the same there
+    exact = OrientationIK(model, sensors, settings=IKSettings(unobserved="range_center")).solve(table.time_s[mask],
+                                                                                                R[mask])
+    assert (res.cost - exact.cost > 1e-6).sum() > 50 and np.all(exact.cost <= res.cost + 1e-9)
+
+
+def test_whole_trial_start_is_decided_by_round_off_then_identical(example):
+    """From the default pose, a subject standing still: OpenSense's path for the first seconds depends on
+    round-off (a 1e-12 rad change of the start moves it by degrees; OpenSense run with its setup file's
+    -1.570796 instead of -pi/2 moves by 2.8 deg), so there the replica can only be as close to OpenSense as
+    OpenSense is to itself; from 5 s on it equals OpenSense's whole-trial output.
+    Uses 0-6 s of ik_full.mot (each frame depends only on earlier ones)."""
+    model, table, sensors, R = example
+    ref = read_mot(need(REFERENCE / "ik_full.mot"))
+    n = int(np.sum(table.time_s <= 6.0 + 1e-9))
+    ik = OpenSenseIK(model, sensors)
+    res = ik.solve(table.time_s[:n], R[:n])
+    d = np.abs(_diff_deg(model, res, reference_q(model, ref)[:n]))
+    q0 = model.default_q.copy()
+    q0[0] += 1e-12
+    spread = np.abs(_diff_deg(model, ik.solve(table.time_s[:n], R[:n], q0=q0), res.q))
+    late = table.time_s[:n] >= 5.0
+    assert d[late].max() < 1e-3 and spread[late].max() < 1e-2
+    assert spread[~late].max() > 0.1  # round-off alone moves the early frames
+    assert d[~late].max() < 2 * spread[~late].max()
+
+
+def test_variable_order_is_simbodys(example, opensim):
+    model = example[0]
+    m = opensim.Model(str(REFERENCE / "Rajagopal_2015_calibrated.osim"))
+    s = m.initSystem()
+    cs = m.getCoordinateSet()
+    names = []
+    for i in range(cs.getSize()):
+        c = cs.get(i)
+        c.setLocked(s, False)
+        c.setValue(s, 0.001 * (i + 1), False)
+    q = [s.getQ().get(k) for k in range(s.getNQ())]
+    names = [cs.get(int(round(v / 0.001)) - 1).getName() for v in q]
+    assert [model.coordinates[i].name for i in simbody_q_order(model)] == names
+
+
+def test_frames_without_data_hold_the_pose_and_say_so(example):
+    model, table, sensors, R = example
+    R = R[700:740].copy()
+    R[10] = np.nan
+    res = OpenSenseIK(model, sensors).solve(table.time_s[700:740], R)
+    np.testing.assert_array_equal(res.q[10], res.q[9])
+    assert np.isnan(res.cost[10]) and np.all(np.isfinite(res.cost[11:]))
+    assert any("without any measurement" in n for n in res.notes)
+
+
+def test_settings_are_opensense_ipopt_options():
+    o = OpenSenseSolverSettings().ipopt_options()
+    assert o["tol"] == 1e-4 and o["constr_viol_tol"] == 1e-5 and o["mu_strategy"] == "adaptive"
+    assert o["hessian_approximation"] == "limited-memory" and o["limited_memory_max_history"] == 50
+    assert o["mu_min"] == pytest.approx(1e-4 / 11)
+    with pytest.raises(ValueError):
+        OpenSenseSolverSettings(accuracy=0)
