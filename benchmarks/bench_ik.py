@@ -48,6 +48,7 @@ def main():
     ap.add_argument("--range", nargs=2, type=float, default=(0.0, 1e9))
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--opensim-repeats", type=int, default=1)
+    ap.add_argument("--no-replica", action="store_true", help="skip imukin's reproduction of OpenSense's solver")
     a = ap.parse_args()
     model_path = REF / "Rajagopal_2015_calibrated.osim"
     sto = REF / "MT_012005D6_009-001_orientations.sto"
@@ -111,6 +112,31 @@ def main():
     print(f"frames where OpenSense stopped early (its cost > imukin's + 1e-6): {(~same).sum()}, median cost ratio "
           f"{np.median(c_ref[~same] / res.cost[~same]) if (~same).any() else float('nan'):.3f}")
     print(f"\nunobserved (no sensor moves them, excluded): {', '.join(res.unobserved)}")
+    if not a.no_replica:
+        replica(model, sensors, table.time_s[mask], R, q_ref, c_ref, fps_o, n)
+
+
+def replica(model, sensors, time_s, R, q_ref, c_ref, fps_o, n):
+    """imukin's reproduction of OpenSense's own solver (imukin opensense ik's default) against this run's OpenSim."""
+    from imukin.ik.assembler import OpenSenseIK
+    ik = OpenSenseIK(model, sensors)
+    t = time.perf_counter()
+    res = ik.solve(time_s, R)
+    dt = time.perf_counter() - t
+    rot = np.array([c.motion_type == "rotational" for c in model.coordinates])
+    d = res.q - q_ref
+    d[:, rot] = np.degrees(d[:, rot])
+    d = np.abs(d)
+    print(f"\n## OpenSense's solver reproduced (imukin.ik.assembler.OpenSenseIK, `imukin opensense ik` default)")
+    print(f"{n / dt:,.0f} frames/s ({n / dt / fps_o:.2f}x OpenSim); every coordinate, unobserved ones included:")
+    print("| frames | worst coordinate | max diff [deg] | worst RMS [deg] | cost - OpenSense's, max abs |\n|---|---|---|---|---|")
+    for lab, sel in (("all", slice(None)), ("t >= 5 s", time_s >= 5.0)):
+        dd = d[sel]
+        if dd.size == 0:
+            continue
+        k = int(np.argmax(dd.max(axis=0)))
+        print(f"| {lab} ({dd.shape[0]}) | {model.coordinates[k].name} | {dd.max():.2e} | "
+              f"{np.sqrt(np.mean(dd ** 2, axis=0)).max():.2e} | {np.nanmax(np.abs(res.cost - c_ref)[sel]):.1e} |")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ Schema (paths relative to the TOML file; every key is checked, unknown keys are 
 
     [ik]
     time_s = [0.0, 10.0]                # omit: whole trial
-    method = "exact"                    # or "euler", "riemannian", "generalized" (segment pairs)
+    method = "exact"                    # or "opensense" (OpenSense's IPOPT path), "euler", "riemannian", "generalized"
 
     [output]
     dir = "results"                     # created; an existing non-empty dir needs --overwrite

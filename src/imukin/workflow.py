@@ -119,6 +119,16 @@ def _run_ik(model, table, sensors, R_data, mask, weights, settings, progress):
     return res, mask.sum() / max(time.perf_counter() - t, 1e-9)
 
 
+def _run_opensense_ik(model, table, sensors, R_data, mask, weights, progress):
+    """OpenSense's own per-frame IPOPT solve (:class:`imukin.ik.assembler.OpenSenseIK`)."""
+    import time
+    from imukin.ik.assembler import OpenSenseIK
+    R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
+    t = time.perf_counter()
+    res = OpenSenseIK(model, sensors, weights).solve(table.time_s[mask], R, progress=progress)
+    return res, mask.sum() / max(time.perf_counter() - t, 1e-9)
+
+
 def _model_sensors(model, table, path):
     sensors = sorted((s for s in table.names if model.has_frame(s)), key=model.frame_index)  # model order, as OpenSense
     skipped = [s for s in table.names if not model.has_frame(s)]
@@ -158,12 +168,7 @@ def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=Fal
     exact, fps_exact = _run_ik(model, table, sensors, R_data, mask, st.weights,
                                IKSettings(unobserved="range_center"), None if solver == "opensense" else progress)
     if solver == "opensense":
-        import time
-        from imukin.ik.assembler import OpenSenseIK
-        R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
-        t = time.perf_counter()
-        res = OpenSenseIK(model, sensors, st.weights).solve(table.time_s[mask], R, progress=progress)
-        fps = mask.sum() / max(time.perf_counter() - t, 1e-9)
+        res, fps = _run_opensense_ik(model, table, sensors, R_data, mask, st.weights, progress)
     else:
         res, fps = exact, fps_exact
     rdir = Path(results_dir) if results_dir else st.results_directory
@@ -270,11 +275,12 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
               weights=None, progress=None, rate_hz=None, method: str = "exact") -> IKOutcome:
     """``imukin ik``: IK with the data rotation recorded by ``imukin calibrate`` (heading included).
 
-    method: "exact" (the full-body solver) or one of the thesis's estimators "euler", "riemannian",
-    "generalized", which solve each instrumented segment pair on its own (eq. 3.1)."""
+    method: "exact" (the full-body solver), "opensense" (OpenSense's own per-frame IPOPT solve, its answers
+    on the same data), or one of the thesis's estimators "euler", "riemannian", "generalized", which solve
+    each instrumented segment pair on its own (eq. 3.1)."""
     from imukin.ik.estimators import METHODS
-    if method not in METHODS:
-        raise ConfigError(f"unknown IK method {method!r}", hint=f"use one of {', '.join(METHODS)}")
+    if method not in (*METHODS, "opensense"):
+        raise ConfigError(f"unknown IK method {method!r}", hint=f"use one of {', '.join(METHODS)}, opensense")
     model = load_osim(model_path)
     rec = read_calibration_record(model_path)
     table = read_orientations(orientations_path, rate_hz)
@@ -298,7 +304,9 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
         R_data = space_fixed_xyz(np.radians(sensor_to_opensim_deg or (0, 0, 0)))
         lines.append("model has no imukin calibration record: data rotated by --sensor-to-opensim only (OpenSense)")
     mask = _time_mask(table.time_s, time_s or (-np.inf, np.inf), orientations_path)
-    if method != "exact":
+    if method == "opensense":
+        res, fps = _run_opensense_ik(model, table, sensors, R_data, mask, weights, progress)
+    elif method != "exact":
         res, fps, more = _segment_ik(model, table, sensors, R_data, mask, weights, method)
         lines += more
     else:
@@ -309,8 +317,9 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
     lines += [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s",
               f"orientation error RMS {np.degrees(np.sqrt(np.nanmean(res.errors_rad**2))):.3f} deg"]
     if res.unobserved:
-        lines.append(f"{'unobserved' if method == 'exact' else 'not solved'} (held at default): "
-                     f"{', '.join(res.unobserved)}")
+        how = {"exact": "unobserved (held at default)", "opensense": "unobserved (drifting as in OpenSense)"}
+        lines.append(f"{how.get(method, 'not solved (held at default)')}: {', '.join(res.unobserved)}")
+    lines += res.notes
     if skipped:
         lines.append(f"data columns without a model frame, ignored: {', '.join(skipped)}")
     return IKOutcome(res, out, err, fps, lines)

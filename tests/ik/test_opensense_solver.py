@@ -101,3 +101,20 @@ def test_settings_are_opensense_ipopt_options():
     assert o["mu_min"] == pytest.approx(1e-4 / 11)
     with pytest.raises(ValueError):
         OpenSenseSolverSettings(accuracy=0)
+
+
+def test_builtin_model_reaches_the_truth_like_the_exact_solver(tmp_path):
+    """Any model, not only the example: on clean simulated walking OpenSense's solver lands within its
+    accuracy of the exact minimum (the truth, cost 0)."""
+    from imukin.io._files import atomic_write_text
+    from imukin.simulate import GaitParams, lower_limb_osim, simulate_orientations, trial
+    atomic_write_text(tmp_path / "truth.osim", lower_limb_osim(imus=True))
+    truth = load_osim(tmp_path / "truth.osim")
+    motion = trial(static_s=0.5, walk_s=1.5, rate_hz=50.0, params=GaitParams(seed=1))
+    so = (-np.pi / 2, 0.0, 0.0)
+    table = simulate_orientations(truth, motion, heading_deg=0.0, sensor_to_opensim_rad=so)
+    R = space_fixed_xyz(so) @ quat_to_matrix(table.orientations())
+    res = OpenSenseIK(truth, table.names).solve(table.time_s, R)
+    assert np.all(res.cost < 1e-4) and np.median(res.cost) < 1e-6 and not res.notes
+    for j in ("hip_flexion_r", "knee_angle_l", "ankle_angle_r"):
+        assert np.abs(res.coordinate(j) - motion.column(j)).max() < 1.0, j

@@ -234,8 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--orientations", required=True)
     c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"), help="degrees")
     c.add_argument("--time", nargs=2, type=float, metavar=("T0", "T1"))
-    c.add_argument("--method", default="exact", choices=["exact", "euler", "riemannian", "generalized"],
-                   help="exact: full-body solver (default); others: the thesis's estimators on segment pairs")
+    c.add_argument("--method", default="exact", choices=["exact", "opensense", "euler", "riemannian", "generalized"],
+                   help="exact: full-body solver (default); opensense: OpenSense's own IPOPT solve; "
+                        "others: the thesis's estimators on segment pairs")
     c.add_argument("--rate", type=float)
     c.add_argument("-o", "--output", required=True)
     c.add_argument("--overwrite", action="store_true")
