@@ -28,13 +28,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 REF = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opensense_reference"
 
 
-def run_opensim(model_path, sto, t0, t1, out_dir):
+def run_opensim(model_path, sto, t0, t1, out_dir, rot_x=-np.pi / 2):
     import opensim as osim
     osim.Logger.setLevelString("Warn")
     tool = osim.IMUInverseKinematicsTool()
     tool.set_model_file(str(model_path))
     tool.set_orientations_file(str(sto))
-    tool.set_sensor_to_opensim_rotations(osim.Vec3(-np.pi / 2, 0, 0))
+    tool.set_sensor_to_opensim_rotations(osim.Vec3(rot_x, 0, 0))
     tool.set_time_range(0, t0)
     tool.set_time_range(1, t1)
     tool.set_results_directory(str(out_dir))
@@ -49,6 +49,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--opensim-repeats", type=int, default=1)
     ap.add_argument("--no-replica", action="store_true", help="skip imukin's reproduction of OpenSense's solver")
+    ap.add_argument("--no-self-check", action="store_true",
+                    help="skip running OpenSim again with the setup file's -1.570796 instead of -pi/2")
     a = ap.parse_args()
     model_path = REF / "Rajagopal_2015_calibrated.osim"
     sto = REF / "MT_012005D6_009-001_orientations.sto"
@@ -112,31 +114,47 @@ def main():
     print(f"frames where OpenSense stopped early (its cost > imukin's + 1e-6): {(~same).sum()}, median cost ratio "
           f"{np.median(c_ref[~same] / res.cost[~same]) if (~same).any() else float('nan'):.3f}")
     print(f"\nunobserved (no sensor moves them, excluded): {', '.join(res.unobserved)}")
+    rows = []
     if not a.no_replica:
-        replica(model, sensors, table.time_s[mask], R, q_ref, c_ref, fps_o, n)
+        from imukin.ik.assembler import OpenSenseIK
+        t = time.perf_counter()
+        rep = OpenSenseIK(model, sensors).solve(table.time_s[mask], R)
+        dt = time.perf_counter() - t
+        print(f"\nOpenSense's solver reproduced (imukin.ik.assembler.OpenSenseIK, the `imukin opensense ik` "
+              f"default): {n / dt:,.0f} frames/s, {n / dt / fps_o:.2f}x OpenSim")
+        rows += _diff_rows("imukin OpenSenseIK", model, rep.q, q_ref, rep.cost, c_ref, table.time_s[mask])
+    if not a.no_self_check:
+        tmp = Path(tempfile.mkdtemp())
+        run_opensim(model_path, sto, a.range[0], t_end, tmp, rot_x=-1.570796)
+        q_self = reference_q(model, read_mot(next(tmp.glob("ik_*.mot"))))
+        shutil.rmtree(tmp)
+        R_self = space_fixed_xyz([-1.570796, 0, 0]) @ quat_to_matrix(table.orientations(sensors)[mask])
+        c_self, _ = ik.cost(q_self, R_self)
+        rows += _diff_rows("OpenSim 4.6 with its setup file's -1.570796 (not -pi/2)", model, q_self, q_ref, c_self,
+                           c_ref, table.time_s[mask])
+    if rows:
+        print("\nEvery coordinate, unobserved ones included, against this run's OpenSim (-pi/2):\n")
+        print("| run | frames | worst coordinate | max diff [deg] | worst RMS [deg] | max abs cost diff | "
+              "frames with cost > OpenSim's + 1e-6 |\n|---|---|---|---|---|---|---|")
+        print("\n".join(rows))
 
 
-def replica(model, sensors, time_s, R, q_ref, c_ref, fps_o, n):
-    """imukin's reproduction of OpenSense's own solver (imukin opensense ik's default) against this run's OpenSim."""
-    from imukin.ik.assembler import OpenSenseIK
-    ik = OpenSenseIK(model, sensors)
-    t = time.perf_counter()
-    res = ik.solve(time_s, R)
-    dt = time.perf_counter() - t
+def _diff_rows(label, model, q, q_ref, cost, c_ref, time_s):
     rot = np.array([c.motion_type == "rotational" for c in model.coordinates])
-    d = res.q - q_ref
+    d = q - q_ref
     d[:, rot] = np.degrees(d[:, rot])
     d = np.abs(d)
-    print(f"\n## OpenSense's solver reproduced (imukin.ik.assembler.OpenSenseIK, `imukin opensense ik` default)")
-    print(f"{n / dt:,.0f} frames/s ({n / dt / fps_o:.2f}x OpenSim); every coordinate, unobserved ones included:")
-    print("| frames | worst coordinate | max diff [deg] | worst RMS [deg] | cost - OpenSense's, max abs |\n|---|---|---|---|---|")
-    for lab, sel in (("all", slice(None)), ("t >= 5 s", time_s >= 5.0)):
-        dd = d[sel]
-        if dd.size == 0:
+    rows = []
+    for lab, sel in (("all", np.ones(len(time_s), bool)), ("t >= 5 s", time_s >= 5.0)):
+        if not sel.any() or (lab != "all" and sel.all()):
             continue
+        dd = d[sel]
         k = int(np.argmax(dd.max(axis=0)))
-        print(f"| {lab} ({dd.shape[0]}) | {model.coordinates[k].name} | {dd.max():.2e} | "
-              f"{np.sqrt(np.mean(dd ** 2, axis=0)).max():.2e} | {np.nanmax(np.abs(res.cost - c_ref)[sel]):.1e} |")
+        gap = (cost - c_ref)[sel]
+        rows.append(f"| {label} | {lab} ({dd.shape[0]}) | {model.coordinates[k].name} | {dd.max():.2e} | "
+                    f"{np.sqrt(np.mean(dd ** 2, axis=0)).max():.2e} | {np.nanmax(np.abs(gap)):.1e} | "
+                    f"{int(np.sum(gap > 1e-6))} |")
+    return rows
 
 
 if __name__ == "__main__":
