@@ -274,10 +274,14 @@ class OpenSenseIK:
                 progress(i + 1, N)
         cost, ang = self._exact.cost(q_out, orientations)
         cost = np.where(valid.any(axis=1), cost, np.nan)
+        notes = []
+        if not self.n_cons:
+            notes.append("the model has no locked, coupled or translational coordinate: Simbody then uses L-BFGS "
+                         "instead of IPOPT, so OpenSense's early stops may differ from these")
         res = IKResult(time_s, q_out, self.model.coordinate_names, self._exact.rotational.copy(),
                        list(self.sensor_names), ang, cost, its,
                        [c.name for i, c in enumerate(self.model.coordinates) if i not in set(self.locked.tolist())
-                        and not self.model.dependent[i]], list(self._exact.unobserved))
+                        and not self.model.dependent[i]], list(self._exact.unobserved), notes)
         if empty:
             res.notes.append(f"{len(empty)} frame(s) without any measurement kept the previous pose "
                              f"(first at {time_s[empty[0]]:.3f} s)")
