@@ -40,6 +40,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from imukin.errors import InputError
 from imukin.ik import kernels
@@ -78,6 +79,21 @@ class OpenSenseSolverSettings:
                 "acceptable_compl_inf_tol": acc, "max_iter": int(self.max_iterations), "mu_strategy": "adaptive",
                 "hessian_approximation": "limited-memory", "limited_memory_max_history": int(self.lbfgs_history),
                 "mu_min": acc / (barrier_tol_factor + 1), "print_level": 0, "sb": "yes"}
+
+
+@njit(cache=True)
+def _constraints(q, locked, qdef, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs,
+                 fn_orig, pos, out, J):
+    """Equality constraints in Simbody's order (locks, then couplers dep - scale*f(ind)) and their Jacobian
+    rows for the couplers (the lock rows are constant)."""
+    nl = locked.shape[0]
+    for r in range(nl):
+        out[r] = q[locked[r]] - qdef[locked[r]]
+    for k in range(cp_dep.shape[0]):
+        v, d = kernels.fn_eval(cp_fn[k], q[cp_ind[k]], fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+        out[nl + k] = q[cp_dep[k]] - cp_scale[k] * v
+        J[nl + k, pos[cp_dep[k]]] = 1.0
+        J[nl + k, pos[cp_ind[k]]] = -cp_scale[k] * d
 
 
 def simbody_q_order(model: Model) -> np.ndarray:
@@ -160,37 +176,30 @@ class OpenSenseIK:
                 cm.op_axis, cm.op_R, cm.op_coord, cm.op_fn, cm.fn_bp0, cm.fn_nbp, cm.fn_bp, cm.fn_row0,
                 cm.fn_coefs, cm.fn_orig, ei, ei, ei, ef, Rg, axG, dfn, E, g, H, ang)
         w = self.weights
-
-        def cost(x, want_grad):
-            q[order] = np.asarray(x, dtype=float).ravel()
-            c, _ = kernels._evaluate(q, allv, state["Rm"], state["valid"], w, *args, want_grad)
-            return c
-
-        couplers = self.model.couplers
         locked = self.locked
         pos = np.empty(n, dtype=np.int64)
         pos[order] = np.arange(n)
         qdef = self.q_default
-
-        def cons(x):
-            q[order] = np.asarray(x, dtype=float).ravel()
-            out = np.empty(m)
-            out[:len(locked)] = q[locked] - qdef[locked]
-            for k, cp in enumerate(couplers):
-                out[len(locked) + k] = q[cp.dependent] - cp.scale * float(cp.function(q[cp.independent]))
-            return out
-
+        cons_v = np.zeros(m)
         J = np.zeros((m, n))
         for r, i in enumerate(locked):
             J[r, pos[i]] = 1.0
+        fn = (cm.fn_bp0, cm.fn_nbp, cm.fn_bp, cm.fn_row0, cm.fn_coefs, cm.fn_orig)
+        last = {"x": None, "f": 0.0}
 
-        def cons_jac(x):
-            q[order] = np.asarray(x, dtype=float).ravel()
-            for k, cp in enumerate(couplers):
-                r = len(locked) + k
-                J[r, pos[cp.dependent]] = 1.0
-                J[r, pos[cp.independent]] = -cp.scale * float(cp.function.derivative(q[cp.independent]))
-            return J
+        def evaluate(x):
+            """Cost, gradient, constraints and their Jacobian at x, once per distinct x (IPOPT asks for
+            f and g, then their derivatives, at the same points)."""
+            x = np.asarray(x, dtype=float)
+            if last["x"] is not None and np.array_equal(x, last["x"]):
+                return
+            q[order] = x
+            last["f"], _ = kernels._evaluate(q, allv, state["Rm"], state["valid"], w, *args, True)
+            _constraints(q, locked, qdef, cm.cp_dep, cm.cp_ind, cm.cp_fn, cm.cp_scale, *fn, pos, cons_v, J)
+            last["x"] = x.copy()
+
+        self._evaluate = evaluate
+        self._last = last
 
         import cyipopt
 
@@ -199,17 +208,20 @@ class OpenSenseIK:
 
         class _Problem:
             def objective(self, x):
-                return cost(x, False)
+                evaluate(x)
+                return last["f"]
 
             def gradient(self, x):
-                cost(x, True)
+                evaluate(x)
                 return g[order]
 
             def constraints(self, x):
-                return cons(x)
+                evaluate(x)
+                return cons_v.copy()
 
             def jacobian(self, x):
-                return cons_jac(x).ravel()
+                evaluate(x)
+                return J.ravel().copy()
 
             def jacobianstructure(self):
                 return rows, cols
@@ -227,6 +239,7 @@ class OpenSenseIK:
     # ------------------------------------------------------------------ solve
     def _ipopt(self, x0, Rm, valid):
         self._state["Rm"], self._state["valid"] = Rm, valid
+        self._last["x"] = None  # new measurements: nothing cached applies
         x, info = self._nlp.solve(np.array(x0, dtype=float))
         status = {0: "Solve_Succeeded", 1: "Solved_To_Acceptable_Level"}.get(int(info["status"]),
                                                                              f"IPOPT status {info['status']}")
