@@ -40,6 +40,20 @@ def example_dir(tmp_path):
     return tmp_path
 
 
+@pytest.fixture(scope="session")
+def opensense_reference():
+    """OpenSim's calibrated example model, its orientations table, the sensors in model order and the
+    sensor-to-ground rotations (N, S, 3, 3) after OpenSense's (-pi/2, 0, 0) data rotation."""
+    from imukin.io import read_sto
+    from imukin.model import load_osim
+    from imukin.rotation import quat_to_matrix, space_fixed_xyz
+    model = load_osim(need(REFERENCE / "Rajagopal_2015_calibrated.osim"))
+    table = read_sto(need(ORIENT))
+    sensors = sorted(table.names, key=model.frame_index)
+    R = space_fixed_xyz([-np.pi / 2, 0, 0]) @ quat_to_matrix(table.orientations(sensors))
+    return model, table, sensors, R
+
+
 def reference_q(model, mot):
     """OpenSim .mot -> (N, n_coord) radians/metres; OpenSim 4.6 leaves *_beta columns in radians."""
     q = np.tile(model.default_q, (mot.values.shape[0], 1))

@@ -6,18 +6,13 @@ import numpy as np
 import pytest
 
 from imukin.ik import IKSettings, OrientationIK
-from imukin.io import read_mot, read_sto
-from imukin.model import load_osim
-from imukin.rotation import quat_to_matrix, space_fixed_xyz
-from tests.conftest import ORIENT, REFERENCE, need, reference_q
+from imukin.io import read_mot
+from tests.conftest import REFERENCE, need, reference_q
 
 
 @pytest.fixture(scope="module")
-def setup():
-    model = load_osim(need(REFERENCE / "Rajagopal_2015_calibrated.osim"))
-    table = read_sto(need(ORIENT))
-    sensors = sorted(table.names, key=model.frame_index)
-    R = space_fixed_xyz([-np.pi / 2, 0, 0]) @ quat_to_matrix(table.orientations(sensors))
+def setup(opensense_reference):
+    model, table, sensors, R = opensense_reference
     ik = OrientationIK(model, sensors, settings=IKSettings(unobserved="range_center"))
     return model, table, sensors, R, ik
 

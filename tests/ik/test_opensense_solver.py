@@ -7,19 +7,15 @@ import pytest
 
 from imukin.ik import IKSettings, OrientationIK
 from imukin.ik.assembler import OpenSenseIK, OpenSenseSolverSettings, simbody_q_order
-from imukin.io import read_mot, read_sto
+from imukin.io import read_mot
 from imukin.model import load_osim
 from imukin.rotation import quat_to_matrix, space_fixed_xyz
-from tests.conftest import ORIENT, REFERENCE, need, reference_q
+from tests.conftest import REFERENCE, need, reference_q
 
 
 @pytest.fixture(scope="module")
-def example():
-    model = load_osim(need(REFERENCE / "Rajagopal_2015_calibrated.osim"))
-    table = read_sto(need(ORIENT))
-    sensors = sorted(table.names, key=model.frame_index)
-    R = space_fixed_xyz([-np.pi / 2, 0, 0]) @ quat_to_matrix(table.orientations(sensors))
-    return model, table, sensors, R
+def example(opensense_reference):
+    return opensense_reference
 
 
 def _diff_deg(model, res, q_ref):
