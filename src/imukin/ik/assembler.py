@@ -26,12 +26,14 @@ IPOPT and solves it with IPOPT (``cyipopt``) with the options Simbody sets:
 - the first frame is assembled from the default pose and then tracked again,
   as ``IMUInverseKinematicsTool`` does.
 
-On OpenSim's own example (7.25-15 s) this gives OpenSense's angles to 1e-4 deg
-and its cost to 1e-11 on every frame, arms included. Where OpenSense's path is
-decided by round-off (a subject standing still from the default pose: a 1e-12
-rad change of the start moves OpenSense-style results by up to 1.3 deg for a
-few seconds) no implementation can match it bit for bit; see
-docs/benchmarks.md.
+On OpenSim's own example (7.25-15 s) this gives OpenSense's angles to 1e-5 deg
+on every coordinate, arms included, and its cost to 1e-11 on every frame.
+Where OpenSense's path is decided by round-off (the subject standing still,
+solved from the default pose: a 1e-12 rad change of the start moves the first
+seconds by degrees, and OpenSim itself run with its setup file's -1.570796
+instead of -pi/2 differs from its own reference by up to 2.8 deg there) no
+implementation can match it bit for bit; the paths join again once the
+subject moves. See docs/benchmarks.md.
 """
 
 from __future__ import annotations
