@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 import tempfile
 from pathlib import Path
 
@@ -27,6 +28,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
     a = ap.parse_args()
+    warnings.simplefilter("ignore", UserWarning)  # OpenSense's method warns about its heading on every run
     d = Path(tempfile.mkdtemp())
     atomic_write_text(d / "truth.osim", lower_limb_osim(imus=True))
     atomic_write_text(d / "model.osim", lower_limb_osim(imus=False))
