@@ -114,6 +114,7 @@ def _run_ik(model, table, sensors, R_data, mask, weights, settings, progress):
     ik = OrientationIK(model, sensors, weights, settings)
     R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
     import time
+    ik.solve(table.time_s[mask][:1], R[:1])  # load the compiled kernels outside the timing
     t = time.perf_counter()
     res = ik.solve(table.time_s[mask], R, progress=progress)
     return res, mask.sum() / max(time.perf_counter() - t, 1e-9)
