@@ -64,7 +64,7 @@ class CalibrateOutcome:
 class IKOutcome:
     result: IKResult
     mot_path: Path
-    errors_path: Path
+    errors_path: Path | None
     fps: float
     lines: list[str] = field(default_factory=list)
 
@@ -140,8 +140,10 @@ def _model_sensors(model, table, path):
 
 
 def _write_ik(res: IKResult, mot, err, overwrite, header):
+    """The .mot, and the orientation errors unless ``err`` is None (OpenSense's report_errors=false)."""
     write_mot(res.to_motion(name=mot.stem), mot, overwrite=overwrite, extra_header=header)
-    write_mot(res.errors_table(), err, overwrite=overwrite)
+    if err is not None:
+        write_mot(res.errors_table(), err, overwrite=overwrite)
 
 
 def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=False, progress=None,
@@ -174,6 +176,8 @@ def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=Fal
         res, fps = exact, fps_exact
     rdir = Path(results_dir) if results_dir else st.results_directory
     mot, err = ik_output_paths(rdir, st.orientations_file)
+    if not st.report_errors:
+        err = None
     _write_ik(res, mot, err, overwrite, {"imukin_mode": "opensense", "imukin_solver": solver})
     lines = [f"{res.q.shape[0]} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s "
              f"({'OpenSense' if solver == 'opensense' else 'exact'} solver)",

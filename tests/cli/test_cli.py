@@ -106,3 +106,14 @@ def test_run_config_rejects_unknown_keys(tmp_path):
     (tmp_path / "c.toml").write_text('[trial]\nmodel = "m.osim"\norientations = "o.sto"\n[ik]\ntyme_s = [0, 1]\n')
     code, _, err = run("run", str(tmp_path / "c.toml"))
     assert code == 2 and "unknown key 'tyme_s' in [ik]" in err
+
+
+def test_report_errors_false_writes_no_errors_file(example_dir):
+    s = (example_dir / "myIMUIK_Setup.xml").read_text().replace(
+        "<time_range>7.25 15</time_range>", "<time_range>7.25 7.5</time_range><report_errors>false</report_errors>")
+    (example_dir / "myIMUIK_Setup.xml").write_text(s)
+    assert main(["opensense", "calibrate", str(example_dir / "myIMUPlacer_Setup.xml")]) == 0
+    assert main(["opensense", "ik", str(example_dir / "myIMUIK_Setup.xml")]) == 0
+    res = example_dir / "IKResults"
+    assert (res / "ik_MT_012005D6_009-001_orientations.mot").exists()
+    assert not list(res.glob("*orientationErrors*"))

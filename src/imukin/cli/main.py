@@ -61,7 +61,9 @@ def cmd_os_ik(a):
     prog, cb = _progress("IK")
     with prog if prog else _null():
         out = opensense_ik(a.setup, a.model, a.results_dir, overwrite=a.overwrite, progress=cb, solver=a.solver)
-    return out.lines + [f"joint angles -> {out.mot_path}", f"orientation errors -> {out.errors_path}"]
+    return out.lines + [f"joint angles -> {out.mot_path}"] + (
+        [f"orientation errors -> {out.errors_path}"] if out.errors_path else ["orientation errors not written "
+                                                                            "(<report_errors>false)"])
 
 
 class _null:
@@ -97,7 +99,9 @@ def cmd_ik(a):
     with prog if prog else _null():
         out = native_ik(a.model, a.orientations, a.output, sensor_to_opensim_deg=_floats3(a.sensor_to_opensim),
                         time_s=a.time, overwrite=a.overwrite, progress=cb, rate_hz=a.rate, method=a.method)
-    return out.lines + [f"joint angles -> {out.mot_path}", f"orientation errors -> {out.errors_path}"]
+    return out.lines + [f"joint angles -> {out.mot_path}"] + (
+        [f"orientation errors -> {out.errors_path}"] if out.errors_path else ["orientation errors not written "
+                                                                            "(<report_errors>false)"])
 
 
 def cmd_run(a):

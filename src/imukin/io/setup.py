@@ -37,6 +37,7 @@ class IKSetup:
     sensor_to_opensim_rad: tuple[float, float, float]
     weights: dict[str, float] = field(default_factory=dict)
     time_range_given: bool = False
+    report_errors: bool = True
 
 
 def _root(path: Path, tag: str) -> ET.Element:
@@ -112,5 +113,8 @@ def read_ik_setup(path: str | os.PathLike) -> IKSetup:
             except ValueError:
                 raise ConfigError(f"OrientationWeight {w.get('name')!r}: weight is not a number", path=path) from None
     res = _text(el, "results_directory") or "."
+    rep = (_text(el, "report_errors") or "true").lower()
+    if rep not in ("true", "false"):
+        raise ConfigError(f"<report_errors> must be true or false, got {rep!r}", path=path)
     return IKSetup(path, _rel(path, _text(el, "model_file")), _rel(path, _text(el, "orientations_file")),
-                   _rel(path, res), (t0, t1), _angles(el, path), weights, given)
+                   _rel(path, res), (t0, t1), _angles(el, path), weights, given, rep == "true")
