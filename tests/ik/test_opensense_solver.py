@@ -114,3 +114,27 @@ def test_builtin_model_reaches_the_truth_like_the_exact_solver(tmp_path):
     assert np.all(res.cost < 1e-4) and np.median(res.cost) < 1e-6 and not res.notes
     for j in ("hip_flexion_r", "knee_angle_l", "ankle_angle_r"):
         assert np.abs(res.coordinate(j) - motion.column(j)).max() < 1.0, j
+
+
+def test_orientation_weights_as_opensim(example, opensim, tmp_path):
+    """OrientationWeightSet weights enter the cost the way OpenSim's do (run side by side)."""
+    model, table, sensors, R = example
+    tool = opensim.IMUInverseKinematicsTool()
+    tool.set_model_file(str(REFERENCE / "Rajagopal_2015_calibrated.osim"))
+    tool.set_orientations_file(str(REFERENCE / "MT_012005D6_009-001_orientations.sto"))
+    tool.set_sensor_to_opensim_rotations(opensim.Vec3(-np.pi / 2, 0, 0))
+    tool.set_time_range(0, 7.25)
+    tool.set_time_range(1, 7.75)
+    weights = {"tibia_r_imu": 2.0, "femur_l_imu": 0.5}
+    ws = opensim.OrientationWeightSet()
+    for name, w in weights.items():
+        ws.cloneAndAppend(opensim.OrientationWeight(name, w))
+    tool.set_orientation_weights(ws)
+    tool.set_results_directory(str(tmp_path))
+    tool.run(False)
+    ref = reference_q(model, read_mot(tmp_path / "ik_MT_012005D6_009-001_orientations.mot"))
+    m = (table.time_s >= 7.25 - 1e-9) & (table.time_s <= 7.75 + 1e-9)
+    res = OpenSenseIK(model, sensors, weights).solve(table.time_s[m], R[m])
+    assert np.abs(_diff_deg(model, res, ref)).max() < 1e-3
+    unweighted = OpenSenseIK(model, sensors).solve(table.time_s[m], R[m])
+    assert np.abs(_diff_deg(model, unweighted, ref)).max() > 0.05  # the weights do change the answer
