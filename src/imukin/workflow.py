@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from imukin.calibration import (Calibration, CalibrationSettings, apply_calibration, calibrate, refine_heading)
+from imukin.calibration import (Calibration, CalibrationSettings, calibrate, refine_heading)
 from imukin.errors import ConfigError, InputError
 from imukin.ik import IKResult, IKSettings, OrientationIK
-from imukin.io import read_mot, read_sto, write_mot, write_sto
+from imukin.io import read_sto, write_mot, write_sto
 from imukin.io.setup import read_ik_setup, read_placer_setup
 from imukin.io.table import ImuTable
 from imukin.model import load_osim, read_calibration_record, write_calibrated_osim
