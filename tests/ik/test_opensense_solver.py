@@ -138,3 +138,31 @@ def test_orientation_weights_as_opensim(example, opensim, tmp_path):
     assert np.abs(_diff_deg(model, res, ref)).max() < 1e-3
     unweighted = OpenSenseIK(model, sensors).solve(table.time_s[m], R[m])
     assert np.abs(_diff_deg(model, unweighted, ref)).max() > 0.05  # the weights do change the answer
+
+
+def test_another_model_and_trial_as_opensim(opensim, tmp_path):
+    """Not tuned to the example: the built-in lower-limb model, simulated noisy walking, whole trial from the
+    default pose, against OpenSim 4.6's IMUInverseKinematicsTool run on the same files."""
+    from imukin.io import write_sto
+    from imukin.io._files import atomic_write_text
+    from imukin.simulate import GaitParams, lower_limb_osim, simulate_orientations, trial
+    atomic_write_text(tmp_path / "truth.osim", lower_limb_osim(imus=True))
+    model = load_osim(tmp_path / "truth.osim")
+    motion = trial(static_s=1.0, walk_s=3.0, rate_hz=60.0, params=GaitParams(seed=7))
+    so = (-np.pi / 2, 0.0, 0.0)
+    table = simulate_orientations(model, motion, heading_deg=0.0, sensor_to_opensim_rad=so, noise_deg=1.0, seed=3)
+    write_sto(table, tmp_path / "o.sto")
+    tool = opensim.IMUInverseKinematicsTool()
+    tool.set_model_file(str(tmp_path / "truth.osim"))
+    tool.set_orientations_file(str(tmp_path / "o.sto"))
+    tool.set_sensor_to_opensim_rotations(opensim.Vec3(*so))
+    tool.set_time_range(0, 0)
+    tool.set_time_range(1, 1e9)
+    tool.set_results_directory(str(tmp_path / "os"))
+    tool.run(False)
+    ref = reference_q(model, read_mot(tmp_path / "os" / "ik_o.mot"))
+    sensors = sorted(table.names, key=model.frame_index)
+    R = space_fixed_xyz(so) @ quat_to_matrix(table.orientations(sensors))
+    res = OpenSenseIK(model, sensors).solve(table.time_s, R)
+    assert res.q.shape == ref.shape
+    assert np.abs(_diff_deg(model, res, ref)).max() < 1e-3
