@@ -54,6 +54,24 @@ def opensense_reference():
     return model, table, sensors, R
 
 
+def opensim_fk_error(osim, osim_model, state, model, poses, frames):
+    """Worst |R| and |p| difference between imukin's FK and OpenSim's frames in ground over poses (P, n)."""
+    R, p = model.forward_kinematics(poses, frames)
+    cs = osim_model.getCoordinateSet()
+    worst_R = worst_p = 0.0
+    for k, q in enumerate(poses):
+        for i, c in enumerate(model.coordinates):
+            cs.get(c.name).setValue(state, float(q[i]), False)
+        osim_model.realizePosition(state)
+        for j, path in enumerate(frames):
+            T = osim.PhysicalFrame.safeDownCast(osim_model.getComponent(path)).getTransformInGround(state)
+            Ro = np.array([[T.R().get(a, b) for b in range(3)] for a in range(3)])
+            po = np.array([T.p().get(a) for a in range(3)])
+            worst_R = max(worst_R, np.abs(Ro - R[k, j]).max())
+            worst_p = max(worst_p, np.abs(po - p[k, j]).max())
+    return worst_R, worst_p
+
+
 def reference_q(model, mot):
     """OpenSim .mot -> (N, n_coord) radians/metres; OpenSim 4.6 leaves *_beta columns in radians."""
     q = np.tile(model.default_q, (mot.values.shape[0], 1))

@@ -1,6 +1,7 @@
 import xml.etree.ElementTree as ET
 
 import numpy as np
+
 import pytest
 
 from imukin.errors import InputError
@@ -9,6 +10,7 @@ from imukin.simulate import lower_limb_osim, write_lower_limb_osim
 from imukin.simulate.builtin import (ANKLE_HEIGHT_RATIO, COORDINATES, IMU_BODIES, SHANK_LENGTH_RATIO,
                                      THIGH_LENGTH_RATIO, default_pelvis_height)
 from imukin.rotation import body_fixed_xyz
+from tests.conftest import opensim_fk_error
 
 BODIES = ["pelvis", "femur_r", "tibia_r", "calcn_r", "toes_r", "femur_l", "tibia_l", "calcn_l", "toes_l", "torso"]
 
@@ -104,19 +106,7 @@ def test_fk_matches_opensim(opensim, builtin_path, builtin_model, tmp_path, size
     state = model.initSystem()
     frames = _frames(m)
     poses = np.vstack([m.default_q[None], _random_poses(m, 25, 7)])
-    R, p = m.forward_kinematics(poses, frames)
-    cs = model.getCoordinateSet()
-    worst_R = worst_p = 0.0
-    for k, q in enumerate(poses):
-        for i, c in enumerate(m.coordinates):
-            cs.get(c.name).setValue(state, float(q[i]), False)
-        model.realizePosition(state)
-        for j, path in enumerate(frames):
-            T = osim.PhysicalFrame.safeDownCast(model.getComponent(path)).getTransformInGround(state)
-            Ro = np.array([[T.R().get(a, b) for b in range(3)] for a in range(3)])
-            po = np.array([T.p().get(a) for a in range(3)])
-            worst_R = max(worst_R, np.abs(Ro - R[k, j]).max())
-            worst_p = max(worst_p, np.abs(po - p[k, j]).max())
+    worst_R, worst_p = opensim_fk_error(osim, model, state, m, poses, frames)
     assert worst_R < 1e-9 and worst_p < 1e-9, (worst_R, worst_p)
 
 

@@ -1,6 +1,7 @@
 import xml.etree.ElementTree as ET
 
 import numpy as np
+
 import pytest
 
 from imukin.errors import InputError
@@ -8,6 +9,7 @@ from imukin.model.osim import load_osim
 from imukin.simulate import multi_joint_trial, robot_protocol, robot_trial, tm5_900_osim, write_tm5_900_osim
 from imukin.simulate.robot import (BODIES, COORDINATES, IMU_BODIES, JOINT_RANGE_DEG, LINK_LENGTHS_M,
                                    MAX_SPEED_DEG_S, NEUTRAL_POSE_DEG, SENSORS, activation_movement, sweep)
+from tests.conftest import opensim_fk_error
 
 
 @pytest.fixture(scope="module")
@@ -86,20 +88,9 @@ def test_fk_matches_opensim(opensim, robot_path, robot):
     rng = np.random.default_rng(3)
     lim = np.radians(JOINT_RANGE_DEG)
     poses = np.vstack([m.default_q[None], np.zeros((1, 6)), rng.uniform(-lim, lim, (30, 6))])
-    R, p = m.forward_kinematics(poses, frames)
-    cs = model.getCoordinateSet()
-    worst_R = worst_p = 0.0
-    for k, q in enumerate(poses):
-        for i, c in enumerate(m.coordinates):
-            cs.get(c.name).setValue(state, float(q[i]), False)
-        model.realizePosition(state)
-        for j, path in enumerate(frames):
-            T = osim.PhysicalFrame.safeDownCast(model.getComponent(path)).getTransformInGround(state)
-            Ro = np.array([[T.R().get(a, b) for b in range(3)] for a in range(3)])
-            po = np.array([T.p().get(a) for a in range(3)])
-            worst_R = max(worst_R, np.abs(Ro - R[k, j]).max())
-            worst_p = max(worst_p, np.abs(po - p[k, j]).max())
+    worst_R, worst_p = opensim_fk_error(osim, model, state, m, poses, frames)
     assert worst_R < 1e-9 and worst_p < 1e-9, (worst_R, worst_p)
+    cs = model.getCoordinateSet()
     # defaults (the neutral pose) and ranges as OpenSim reads them
     for i, c in enumerate(m.coordinates):
         oc = cs.get(c.name)

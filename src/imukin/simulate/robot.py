@@ -55,7 +55,7 @@ import numpy as np
 from imukin.errors import InputError
 from imukin.io.table import MotionTable
 from imukin.rotation import matrix_to_body_fixed_xyz
-from imukin.simulate.builtin import _coordinate, _f, _offset_frame, _sensor_rotation, _v
+from imukin.simulate.builtin import _body, _coordinate, _offset_frame, _sensor_rotation, _v
 
 __all__ = ["tm5_900_osim", "write_tm5_900_osim", "COORDINATES", "BODIES", "IMU_BODIES", "SENSORS",
            "JOINT_RANGE_DEG", "MAX_SPEED_DEG_S", "NEUTRAL_POSE_DEG", "LINK_LENGTHS_M", "PROTOCOL_JOINTS",
@@ -142,19 +142,6 @@ def _imu_frames() -> dict[str, tuple[np.ndarray, np.ndarray]]:
         "link_5": (np.array([0.0, 0.02, 0.05]), _sensor_rotation(-X, Z, (6.0, 4.0, 10.0))),
     }
     return {b: (t, matrix_to_body_fixed_xyz(R)) for b, (t, R) in out.items()}
-
-
-def _body(name: str, mass: float, com, inertia, imu=None) -> str:
-    ind = "\t\t\t\t"
-    out = [f'{ind}<Body name="{name}">\n', f"{ind}\t<attached_geometry />\n"]
-    if imu is not None:
-        t, o = imu
-        out.append(f"{ind}\t<components>\n")
-        out.append(_offset_frame(f"{name}_imu", "..", t, o, ind + "\t\t"))
-        out.append(f"{ind}\t</components>\n")
-    out += [f"{ind}\t<mass>{_f(mass)}</mass>\n", f"{ind}\t<mass_center>{_v(com)}</mass_center>\n",
-            f"{ind}\t<inertia>{_v(inertia)} 0 0 0</inertia>\n", f"{ind}</Body>\n"]
-    return "".join(out)
 
 
 def _joint(kind: str, name: str, parent: str, child: str, parent_t, parent_o, coord=None) -> str:
