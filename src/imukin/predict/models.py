@@ -77,6 +77,19 @@ def build_net(model_type: str, n_in: int, n_out: int, window: int, hidden: int, 
     raise ValueError(model_type)
 
 
+
+def _export_common(mod, in_mean, in_std, out_mean, out_std, base_index, residual, n_h, n_j, window):
+    """Normalisation buffers and shape attributes every exported predictor carries (set before scripting)."""
+    mod.register_buffer("in_mean", in_mean.float())
+    mod.register_buffer("in_std", in_std.float())
+    mod.register_buffer("out_mean", out_mean.float())
+    mod.register_buffer("out_std", out_std.float())
+    mod.register_buffer("base_index", base_index.long())
+    mod.residual = bool(residual)
+    mod.n_h = int(n_h)
+    mod.n_j = int(n_j)
+    mod.window = int(window)
+
 class DeployLSTM(nn.Module):
     """Raw inputs (B, T, F) -> predictions (B, T, H, J) [deg]; ``step`` one frame with a carried state.
 
@@ -98,15 +111,7 @@ class DeployLSTM(nn.Module):
              for k in range(L)], List[torch.Tensor])
         self.head_w = net.head.weight.detach().clone().contiguous()
         self.head_b = net.head.bias.detach().clone()
-        self.register_buffer("in_mean", in_mean.float())
-        self.register_buffer("in_std", in_std.float())
-        self.register_buffer("out_mean", out_mean.float())
-        self.register_buffer("out_std", out_std.float())
-        self.register_buffer("base_index", base_index.long())
-        self.residual = bool(residual)
-        self.n_h = int(n_h)
-        self.n_j = int(n_j)
-        self.window = int(window)
+        _export_common(self, in_mean, in_std, out_mean, out_std, base_index, residual, n_h, n_j, window)
         self.hidden = int(net.lstm.hidden_size)
         self.layers = int(net.lstm.num_layers)
 
@@ -151,15 +156,7 @@ class DeployANN(nn.Module):
                  base_index: Tensor, residual: bool, n_h: int, n_j: int, window: int):
         super().__init__()
         self.body = net.body
-        self.register_buffer("in_mean", in_mean.float())
-        self.register_buffer("in_std", in_std.float())
-        self.register_buffer("out_mean", out_mean.float())
-        self.register_buffer("out_std", out_std.float())
-        self.register_buffer("base_index", base_index.long())
-        self.residual = bool(residual)
-        self.n_h = int(n_h)
-        self.n_j = int(n_j)
-        self.window = int(window)
+        _export_common(self, in_mean, in_std, out_mean, out_std, base_index, residual, n_h, n_j, window)
         self.n_in = int(in_mean.shape[0])
 
     def forward(self, x: Tensor) -> Tensor:

@@ -412,26 +412,20 @@ def plots(res: ProtocolResult, out_dir: Path) -> list[Path]:
 
     nets = [m for m in MODEL_TYPES if m in pd["preds"]]
     main = "lstm-msk" if "lstm-msk" in nets else nets[0]
-    fig, axes = plt.subplots(len(hks), 1, figsize=(10, 2.6 * len(hks)), sharex=True, squeeze=False)
-    for k, h in enumerate(hks):
-        panel(axes[k, 0], main, k, f"{METHOD_LABELS[main]}, horizon {h} ms ({pd['subject']}, {pd['trial']})")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("time [s] (prediction drawn at the time it predicts)")
-    fig.tight_layout()
-    p = out_dir / "fig_4_7.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    files.append(p)
+    def figure(panels, xlabel, name):
+        """One panel a row: panels = [(method, horizon index, title)]."""
+        fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.6 * len(panels)), sharex=True, squeeze=False)
+        for i, (m, k, title) in enumerate(panels):
+            panel(axes[i, 0], m, k, title)
+        axes[0, 0].legend(loc="upper right", fontsize=8)
+        axes[-1, 0].set_xlabel(xlabel)
+        fig.tight_layout()
+        fig.savefig(out_dir / name, dpi=100)
+        plt.close(fig)
+        files.append(out_dir / name)
+
+    figure([(main, k, f"{METHOD_LABELS[main]}, horizon {h} ms ({pd['subject']}, {pd['trial']})")
+            for k, h in enumerate(hks)], "time [s] (prediction drawn at the time it predicts)", "fig_4_7.png")
     hk = _headline_h(res)
-    k = hks.index(hk)
-    fig, axes = plt.subplots(len(nets), 1, figsize=(10, 2.6 * len(nets)), sharex=True, squeeze=False)
-    for i, m in enumerate(nets):
-        panel(axes[i, 0], m, k, f"{METHOD_LABELS[m]}, horizon {hk} ms")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("time [s]")
-    fig.tight_layout()
-    p = out_dir / "fig_4_8.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
-    files.append(p)
+    figure([(m, hks.index(hk), f"{METHOD_LABELS[m]}, horizon {hk} ms") for m in nets], "time [s]", "fig_4_8.png")
     return files
