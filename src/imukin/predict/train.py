@@ -316,17 +316,23 @@ def _lstm_epoch(net, opt, seqs, w, chunk, cfg, rng, torch):
             if a > 0:
                 y[k, : w - 1] = np.nan      # warm-up of a chunk that starts inside the trial
         y = torch.from_numpy(y)
-        opt.zero_grad()
-        loss, n = _masked_mse(net(x), y, torch)
-        if n == 0:
-            continue
-        loss.backward()
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
-        opt.step()
-        total += float(loss.detach()) * n
+        sq, n = _optimise(net, opt, x, y, cfg, torch)
+        total += sq
         count += n
     return total / max(count, 1)
+
+
+def _optimise(net, opt, x, y, cfg, torch) -> tuple[float, int]:
+    """One optimiser step on a batch; (sum of squared errors, number of targets), (0, 0) if it has none."""
+    opt.zero_grad()
+    loss, n = _masked_mse(net(x), y, torch)
+    if n == 0:
+        return 0.0, 0
+    loss.backward()
+    if cfg.grad_clip:
+        torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+    opt.step()
+    return float(loss.detach()) * n, n
 
 
 def _ann_windows(seqs, w):
@@ -349,15 +355,8 @@ def _ann_epoch(net, opt, seqs, w, cfg, rng, torch):
     total, count = 0.0, 0
     for k in range(0, X.shape[0], bs):
         idx = perm[k:k + bs]
-        opt.zero_grad()
-        loss, n = _masked_mse(net(X[idx]), D[idx], torch)
-        if n == 0:
-            continue
-        loss.backward()
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
-        opt.step()
-        total += float(loss.detach()) * n
+        sq, n = _optimise(net, opt, X[idx], D[idx], cfg, torch)
+        total += sq
         count += n
     return total / max(count, 1)
 
