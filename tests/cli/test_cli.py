@@ -117,3 +117,15 @@ def test_report_errors_false_writes_no_errors_file(example_dir):
     res = example_dir / "IKResults"
     assert (res / "ik_MT_012005D6_009-001_orientations.mot").exists()
     assert not list(res.glob("*orientationErrors*"))
+
+
+def test_bad_report_errors_and_solver_are_one_line(example_dir):
+    s = (example_dir / "myIMUIK_Setup.xml").read_text().replace(
+        "<time_range>7.25 15</time_range>", "<time_range>7.25 15</time_range><report_errors>maybe</report_errors>")
+    (example_dir / "myIMUIK_Setup.xml").write_text(s)
+    code, _, err = run("opensense", "ik", str(example_dir / "myIMUIK_Setup.xml"))
+    assert code == 2 and "report_errors" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    from imukin.errors import ConfigError
+    from imukin.workflow import opensense_ik
+    with pytest.raises(ConfigError, match="solver must be"):
+        opensense_ik(example_dir / "myIMUIK_Setup.xml", solver="ipopt")

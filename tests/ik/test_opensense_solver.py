@@ -166,3 +166,19 @@ def test_another_model_and_trial_as_opensim(opensim, tmp_path):
     res = OpenSenseIK(model, sensors).solve(table.time_s, R)
     assert res.q.shape == ref.shape
     assert np.abs(_diff_deg(model, res, ref)).max() < 1e-3
+
+
+def test_bad_input_is_one_clear_error(example):
+    from imukin.errors import InputError
+    model, table, sensors, R = example
+    ik = OpenSenseIK(model, sensors)
+    with pytest.raises(InputError, match="orientations must be"):
+        ik.solve(table.time_s[:5], R[:5, :, 0])
+    with pytest.raises(InputError, match="time has 4 rows"):
+        ik.solve(table.time_s[:4], R[:5])
+    with pytest.raises(InputError, match="no frames"):
+        ik.solve(table.time_s[:0], R[:0])
+    with pytest.raises(InputError, match="q0 must be"):
+        ik.solve(table.time_s[:5], R[:5], q0=np.zeros(3))
+    with pytest.raises(InputError, match="no frame for sensor"):
+        OpenSenseIK(model, sensors + ["nose_imu"])

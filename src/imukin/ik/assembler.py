@@ -266,6 +266,8 @@ class OpenSenseIK:
             raise InputError("no frames to solve")
         n, order = self._n, self.order
         q = self.q_default.copy() if q0 is None else np.asarray(q0, dtype=float).copy()
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise InputError(f"q0 must be {n} finite coordinate values (model order, rad / m), got shape {q.shape}")
         q_out = np.empty((N, n))
         its = np.zeros(N, dtype=np.int64)
         failed, empty = [], []
