@@ -276,6 +276,23 @@ def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
 
 
 @njit(cache=True, inline="always")
+def _unit3(e0, e1, e2):
+    n = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if n >= 2.220446049250313e-16:
+        return e0 / n, e1 / n, e2 / n
+    return e0, e1, e2
+
+
+@njit(cache=True, inline="always")
+def _inclination_correction(e0, e1, e2):
+    """The rotation that turns the unit inclination-frame acceleration e onto the vertical."""
+    qw = math.sqrt((e2 + 1) / 2)
+    if qw > 1e-6:
+        return qw, 0.5 * e1 / qw, -0.5 * e0 / qw, 0.0
+    return 0.0, 1.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
 def _qrot(q0, q1, q2, q3, v0, v1, v2):
     x = (1 - 2 * q2 * q2 - 2 * q3 * q3) * v0 + 2 * v1 * (q2 * q1 - q0 * q3) + 2 * v2 * (q0 * q2 + q3 * q1)
     y = 2 * v0 * (q0 * q3 + q2 * q1) + v1 * (1 - 2 * q1 * q1 - 2 * q3 * q3) + 2 * v2 * (q2 * q3 - q1 * q0)
@@ -380,15 +397,8 @@ def _step(s, p, c, w, g0, g1, g2, a0, a1, a2, m0, m1, m2, has_mag):
         _filter_vec(w, 3, p[P_TAU_ACC], Ts, c, C_ACC_B, C_ACC_A, s, S_ACC_LP_ST, s, S_LAST_ACC_LP)
         e0, e1, e2 = _qrot(s[S_ACCQ], s[S_ACCQ + 1], s[S_ACCQ + 2], s[S_ACCQ + 3],
                            s[S_LAST_ACC_LP], s[S_LAST_ACC_LP + 1], s[S_LAST_ACC_LP + 2])
-        n = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        if n >= 2.220446049250313e-16:
-            e0, e1, e2 = e0 / n, e1 / n, e2 / n
-        # inclination correction
-        qw = math.sqrt((e2 + 1) / 2)
-        if qw > 1e-6:
-            k0, k1, k2, k3 = qw, 0.5 * e1 / qw, -0.5 * e0 / qw, 0.0
-        else:
-            k0, k1, k2, k3 = 0.0, 1.0, 0.0, 0.0
+        e0, e1, e2 = _unit3(e0, e1, e2)
+        k0, k1, k2, k3 = _inclination_correction(e0, e1, e2)
         q = _qmul(k0, k1, k2, k3, s[S_ACCQ], s[S_ACCQ + 1], s[S_ACCQ + 2], s[S_ACCQ + 3])
         s[S_ACCQ], s[S_ACCQ + 1], s[S_ACCQ + 2], s[S_ACCQ + 3] = q
         _normalize4(s, S_ACCQ)
@@ -822,14 +832,8 @@ def _acc_correction(q3d, accI, out):
     a0, a1, a2, a3 = 1.0, 0.0, 0.0, 0.0
     for i in range(q3d.shape[0]):
         e0, e1, e2 = _qrot(a0, a1, a2, a3, accI[i, 0], accI[i, 1], accI[i, 2])
-        n = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        if n >= 2.220446049250313e-16:
-            e0, e1, e2 = e0 / n, e1 / n, e2 / n
-        qw = math.sqrt((e2 + 1) / 2)
-        if qw > 1e-6:
-            k0, k1, k2, k3 = qw, 0.5 * e1 / qw, -0.5 * e0 / qw, 0.0
-        else:
-            k0, k1, k2, k3 = 0.0, 1.0, 0.0, 0.0
+        e0, e1, e2 = _unit3(e0, e1, e2)
+        k0, k1, k2, k3 = _inclination_correction(e0, e1, e2)
         a0, a1, a2, a3 = _qmul(k0, k1, k2, k3, a0, a1, a2, a3)
         n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
         a0, a1, a2, a3 = a0 / n, a1 / n, a2 / n, a3 / n
