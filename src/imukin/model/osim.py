@@ -173,6 +173,15 @@ class Model:
         return q
 
     # -------------------------------------------------------------- kinematics
+    def chain_nodes(self, nodes) -> set[int]:
+        """The given node indices and all their ancestors up to ground."""
+        need: set[int] = set()
+        for i in nodes:
+            while i >= 0 and i not in need:
+                need.add(i)
+                i = self.nodes[i].parent
+        return need
+
     def forward_kinematics(self, q: np.ndarray, frames: list[str] | None = None):
         """Poses of frames in ground for coordinates q (N, n) [rad, m].
 
@@ -184,12 +193,7 @@ class Model:
             raise ModelError(f"q has {q.shape[-1]} columns, the model has {len(self.coordinates)} coordinates")
         N = q.shape[0]
         want = list(range(len(self.nodes))) if frames is None else [self.frame_index(f) for f in frames]
-        need = set()
-        for w in want:
-            i = w
-            while i >= 0 and i not in need:
-                need.add(i)
-                i = self.nodes[i].parent
+        need = self.chain_nodes(want)
         Rs: dict[int, np.ndarray] = {}
         ps: dict[int, np.ndarray] = {}
         for i in sorted(need):

@@ -435,12 +435,7 @@ def frame_kinematics(model: Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarra
     q, qd, qdd = (np.atleast_2d(np.asarray(x, float)) for x in (q, qd, qdd))
     N = q.shape[0]
     want = [model.frame_index(f) for f in frames]
-    need = set()
-    for w in want:
-        i = w
-        while i >= 0 and i not in need:
-            need.add(i)
-            i = model.nodes[i].parent
+    need = model.chain_nodes(want)
     kin: dict[int, FrameKinematics] = {}
     z = np.zeros((N, 3))
     for i in sorted(need):
