@@ -110,23 +110,19 @@ def _time_mask(t, time_range, path):
     return mask
 
 
-def _run_ik(model, table, sensors, R_data, mask, weights, settings, progress):
-    ik = OrientationIK(model, sensors, weights, settings)
-    R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
+def _run_ik(model, table, sensors, R_data, mask, weights, settings, progress, solver="exact"):
+    """Solve the masked frames with the exact solver, or with OpenSense's own per-frame IPOPT solve
+    (solver="opensense", :class:`imukin.ik.OpenSenseIK`); returns the result and frames/s."""
     import time
-    ik.solve(table.time_s[mask][:1], R[:1])  # load the compiled kernels outside the timing
+    R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
+    if solver == "opensense":
+        from imukin.ik.assembler import OpenSenseIK
+        ik = OpenSenseIK(model, sensors, weights)
+    else:
+        ik = OrientationIK(model, sensors, weights, settings)
+        ik.solve(table.time_s[mask][:1], R[:1])  # load the compiled kernels outside the timing
     t = time.perf_counter()
     res = ik.solve(table.time_s[mask], R, progress=progress)
-    return res, mask.sum() / max(time.perf_counter() - t, 1e-9)
-
-
-def _run_opensense_ik(model, table, sensors, R_data, mask, weights, progress):
-    """OpenSense's own per-frame IPOPT solve (:class:`imukin.ik.assembler.OpenSenseIK`)."""
-    import time
-    from imukin.ik.assembler import OpenSenseIK
-    R = R_data @ quat_to_matrix(table.orientations(sensors)[mask])
-    t = time.perf_counter()
-    res = OpenSenseIK(model, sensors, weights).solve(table.time_s[mask], R, progress=progress)
     return res, mask.sum() / max(time.perf_counter() - t, 1e-9)
 
 
@@ -171,7 +167,7 @@ def opensense_ik(setup_path, model_path=None, results_dir=None, *, overwrite=Fal
     exact, fps_exact = _run_ik(model, table, sensors, R_data, mask, st.weights,
                                IKSettings(unobserved="range_center"), None if solver == "opensense" else progress)
     if solver == "opensense":
-        res, fps = _run_opensense_ik(model, table, sensors, R_data, mask, st.weights, progress)
+        res, fps = _run_ik(model, table, sensors, R_data, mask, st.weights, None, progress, solver="opensense")
     else:
         res, fps = exact, fps_exact
     rdir = Path(results_dir) if results_dir else st.results_directory
@@ -310,7 +306,7 @@ def native_ik(model_path, orientations_path, output, *, sensor_to_opensim_deg=No
         lines.append("model has no imukin calibration record: data rotated by --sensor-to-opensim only (OpenSense)")
     mask = _time_mask(table.time_s, time_s or (-np.inf, np.inf), orientations_path)
     if method == "opensense":
-        res, fps = _run_opensense_ik(model, table, sensors, R_data, mask, weights, progress)
+        res, fps = _run_ik(model, table, sensors, R_data, mask, weights, None, progress, solver="opensense")
     elif method != "exact":
         res, fps, more = _segment_ik(model, table, sensors, R_data, mask, weights, method)
         lines += more

@@ -200,7 +200,6 @@ class OpenSenseIK:
             _constraints(q, locked, qdef, cm.cp_dep, cm.cp_ind, cm.cp_fn, cm.cp_scale, *fn, pos, cons_v, J)
             last["x"] = x.copy()
 
-        self._evaluate = evaluate
         self._last = last
 
         import cyipopt
