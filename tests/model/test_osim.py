@@ -115,3 +115,40 @@ def test_missing_and_broken_files(tmp_path):
     p.write_text("<OpenSimDocument><Model>")
     with pytest.raises(ModelError, match="XML"):
         load_osim(p)
+
+
+def test_markers_match_opensim_in_random_poses(opensim):
+    """Model markers (OpenSim 4 MarkerSet) in ground against OpenSim's Marker::getLocationInGround."""
+    path = need(SHARED / "gait2354/subject01_simbody.osim")
+    model = load_osim(path)
+    assert len(model.markers) == 39 and model.marker("R.ASIS").frame == "/bodyset/pelvis"
+    om = opensim.Model(str(path))
+    s = om.initSystem()
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(4):
+        q = model.complete(np.clip(model.default_q + rng.uniform(-0.5, 0.5, len(model.coordinates)),
+                                   [c.range[0] for c in model.coordinates], [c.range[1] for c in model.coordinates]))
+        for i, c in enumerate(model.coordinates):
+            om.getCoordinateSet().get(c.name).setValue(s, q[i], False)
+        om.realizePosition(s)
+        P = model.marker_positions(q[None])[0]
+        for k, m in enumerate(model.markers):
+            worst = max(worst, np.abs(om.getMarkerSet().get(m.name).getLocationInGround(s).to_numpy() - P[k]).max())
+    assert worst < 1e-12
+
+
+def test_marker_set_file_replaces_and_names_unknown_bodies(tmp_path):
+    from imukin.model.osim import load_marker_set
+    generic = load_osim(need(SHARED / "gait2354/gait2354_simbody.osim"))
+    assert generic.markers == []
+    with_set = load_marker_set(need(SHARED / "gait2354/gait2354_Scale_MarkerSet.xml"), generic)
+    assert len(with_set.markers) == 39
+    np.testing.assert_array_equal(with_set.marker("Sternum").location_m, [0.07, 0.3, 0.0])
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<OpenSimDocument Version="20302"><MarkerSet><objects><Marker name="X"><body>femur_x</body>'
+                   '<location>0 0 0</location></Marker></objects></MarkerSet></OpenSimDocument>')
+    with pytest.raises(ModelError, match="femur_x"):
+        load_marker_set(bad, generic)
+    with pytest.raises(ModelError, match="closest: Sternum"):
+        with_set.marker("Sternun")

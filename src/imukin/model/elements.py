@@ -14,7 +14,7 @@ import numpy as np
 
 from imukin.model.functions import PiecewisePoly
 
-__all__ = ["OP_FIXED", "OP_ROT", "OP_TRANS", "Coordinate", "Coupler", "Op", "FrameNode"]
+__all__ = ["OP_FIXED", "OP_ROT", "OP_TRANS", "Coordinate", "Coupler", "Op", "FrameNode", "Marker"]
 
 OP_FIXED, OP_ROT, OP_TRANS = 0, 1, 2
 
@@ -66,3 +66,14 @@ class FrameNode:
     ops: list[Op]
     kind: str  # "ground", "body", "offset"
     body: str  # the body (or "ground") this frame is rigidly attached to
+
+
+@dataclass
+class Marker:
+    """A model marker: fixed at ``location_m`` (3,) [m] in frame ``frame`` (a frame path such as
+    ``/bodyset/pelvis``); ``fixed`` is OpenSim's flag for MarkerPlacer (True: the placer may not move it)."""
+
+    name: str
+    frame: str
+    location_m: np.ndarray
+    fixed: bool = False

@@ -3,8 +3,8 @@
 ``load_osim(path) -> Model`` reads Ground, Bodies, PhysicalOffsetFrames (in
 joints, in bodies' ``<components>`` and in the model's component set), every
 joint type OpenSim ships for lower-limb work, coordinates (default, range,
-clamped, locked) and CoordinateCouplerConstraints. Muscles, geometry, forces,
-markers and wrap objects are ignored; anything else that changes kinematics
+clamped, locked) and CoordinateCouplerConstraints and markers (MarkerSet; also a standalone marker-set file,
+:func:`load_marker_set`). Muscles, geometry, forces and wrap objects are ignored; anything else that changes kinematics
 raises :class:`imukin.ModelError` naming it.
 
 The result is a :class:`imukin.model.tree.Model` made of the blocks in
@@ -20,14 +20,15 @@ from pathlib import Path
 import numpy as np
 
 from imukin.errors import ModelError
-from imukin.model.elements import OP_FIXED, OP_ROT, OP_TRANS, Coordinate, Coupler, FrameNode, Op
+from imukin.model.elements import OP_FIXED, OP_ROT, OP_TRANS, Coordinate, Coupler, FrameNode, Marker, Op
 from imukin.model.functions import find_function, _single
 from imukin.model.tree import Model
 from imukin.rotation import axis_rotation, body_fixed_xyz
 from imukin.io.safexml import parse_xml
 
 # Model, Coordinate, Coupler and OP_* are re-exported: the parser returns them.
-__all__ = ["Model", "Coordinate", "Coupler", "load_osim", "OP_FIXED", "OP_ROT", "OP_TRANS"]
+__all__ = ["Model", "Coordinate", "Coupler", "Marker", "load_osim", "load_marker_set", "OP_FIXED", "OP_ROT",
+           "OP_TRANS"]
 
 #: Joint types whose kinematics imukin reproduces.
 SUPPORTED_JOINTS = ("CustomJoint", "PinJoint", "WeldJoint", "BallJoint", "UniversalJoint", "GimbalJoint",
@@ -267,7 +268,12 @@ class _Parser:
         for i, c in enumerate(self.coords):  # other joints: their coordinates are pure rotations/translations
             c.opensim_motion_type = self._os_motion.get(i, c.motion_type)
         nodes = self._build_nodes(joint_info)
-        return Model(name, self.coords, nodes, couplers, bodies, source=str(self.path), tree=self.root)
+        markers = [self._marker(el) for el in self._objects("MarkerSet") if el.tag == "Marker"]
+        return Model(name, self.coords, nodes, couplers, bodies, source=str(self.path), tree=self.root,
+                     markers=markers)
+
+    def _marker(self, el: ET.Element) -> Marker:
+        return parse_marker(el, lambda ref: self._resolve(ref, f"/markerset/{el.get('name')}"), self.err)
 
     def _joint_ops(self, j: ET.Element, jname: str, clist: list[int]) -> list[Op]:
         t = j.tag
@@ -408,6 +414,50 @@ class _Parser:
             else:
                 nodes.append(FrameNode(f["name"], fp, index[pp], child_of[fp][2], "body", f["name"]))
         return nodes
+
+
+def parse_marker(el: ET.Element, resolve, err) -> Marker:
+    """One <Marker>: OpenSim 4 (``socket_parent_frame``) or 3.x marker-set files (``<body>``)."""
+    name = el.get("name", "")
+    ref = _txt(el.find("socket_parent_frame")) or _txt(el.find("body"))
+    if not name or not ref:
+        raise err(f"marker '{name}' names no frame (socket_parent_frame or body)")
+    if "/" not in ref:
+        ref = f"/bodyset/{ref}" if ref != "ground" else "/ground"
+    loc = _vec(el.find("location"), 3, f"Marker {name}/location", default=np.zeros(3))
+    return Marker(name, resolve(ref), np.asarray(loc, float), _bool(el.find("fixed"), False))
+
+
+def load_marker_set(path: str | os.PathLike, model: Model, *, replace: bool = True) -> Model:
+    """A copy of ``model`` with the markers of a MarkerSet file (OpenSim 3.x or 4 format) added;
+    as OpenSim's ``Model::updateMarkerSet``, a marker of the same name is replaced and, with
+    ``replace`` (GenericModelMaker's behaviour), the model's other markers are kept."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError("marker set file not found", path=path)
+    root = parse_xml(path, error=ModelError)
+    ms = root if root.tag == "MarkerSet" else root.find(".//MarkerSet")
+    if ms is None:
+        raise ModelError("no <MarkerSet> element: not a marker set file", path=path)
+    objs = ms.find("objects")
+    paths = {n.path for n in model.nodes}
+    names = {n.name: n.path for n in model.nodes if n.kind in ("body", "ground")}
+
+    def resolve(ref):
+        if ref in paths:
+            return ref
+        leaf = ref.rsplit("/", 1)[-1]
+        if leaf in names:
+            return names[leaf]
+        raise ModelError(f"marker set names frame '{ref}', which model '{model.name}' does not have", path=path,
+                         hint="bodies: " + ", ".join(sorted(model.bodies)))
+
+    def err(msg, hint=None):
+        return ModelError(msg, path=path, hint=hint)
+
+    new = [parse_marker(el, resolve, err) for el in (objs if objs is not None else []) if el.tag == "Marker"]
+    keep = [m for m in model.markers if m.name not in {n.name for n in new}] if replace else []
+    return model.with_markers(keep + new)
 
 
 def load_osim(path: str | os.PathLike) -> Model:

@@ -9,7 +9,7 @@ import numpy as np
 
 from imukin.errors import ModelError
 from imukin.model.compiled import compile_model
-from imukin.model.elements import OP_FIXED, OP_ROT, Coordinate, Coupler, FrameNode, Op
+from imukin.model.elements import OP_FIXED, OP_ROT, Coordinate, Coupler, FrameNode, Marker, Op
 from imukin.rotation import axis_rotation
 
 __all__ = ["Model"]
@@ -20,10 +20,11 @@ class Model:
 
     Attributes: ``coordinates`` (list of Coordinate, model order), ``nodes``
     (FrameNode list in topological order; node 0 is ground), ``couplers``,
-    ``bodies`` {name: mass_center (3,)}, ``source`` path and parsed XML tree.
+    ``bodies`` {name: mass_center (3,)}, ``markers`` (list of Marker, file order), ``source``
+    path and parsed XML tree.
     """
 
-    def __init__(self, name: str, coordinates, nodes, couplers, bodies, source=None, tree=None):
+    def __init__(self, name: str, coordinates, nodes, couplers, bodies, source=None, tree=None, markers=()):
         self.name = name
         self.coordinates: list[Coordinate] = coordinates
         self.nodes: list[FrameNode] = nodes
@@ -36,6 +37,12 @@ class Model:
         for i, n in enumerate(nodes):
             self._node_index.setdefault(n.name, i)
             self._node_index[n.path] = i
+        self.markers: list[Marker] = list(markers)
+        self._marker_index = {m.name: i for i, m in enumerate(self.markers)}
+        for m in self.markers:
+            if m.frame not in self._node_index:
+                raise ModelError(f"marker '{m.name}' is on frame '{m.frame}', which model '{name}' does not have",
+                                 path=source)
         self._compiled = None
 
     # ------------------------------------------------------------------ lookup
@@ -55,6 +62,45 @@ class Model:
         except KeyError:
             raise ModelError(f"model '{self.name}' has no frame '{name}'", path=self.source,
                              hint="IMU frames are PhysicalOffsetFrames named <body>_imu; run calibration first") from None
+
+    @property
+    def marker_names(self) -> list[str]:
+        return [m.name for m in self.markers]
+
+    def marker(self, name: str) -> Marker:
+        try:
+            return self.markers[self._marker_index[name]]
+        except KeyError:
+            import difflib
+            near = difflib.get_close_matches(name, self.marker_names, n=3)
+            raise ModelError(f"model '{self.name}' has no marker '{name}'", path=self.source,
+                             hint=("closest: " + ", ".join(near)) if near else
+                             f"the model has {len(self.markers)} markers") from None
+
+    def marker_frame(self, name: str) -> int:
+        """Node index of the frame a marker is fixed in."""
+        return self._node_index[self.marker(name).frame]
+
+    def marker_positions(self, q: np.ndarray, names: list[str] | None = None) -> np.ndarray:
+        """Markers in ground [m], (N, K, 3), for coordinates q (N, n) [rad, m] (default: all markers)."""
+        names = self.marker_names if names is None else list(names)
+        mk = [self.marker(n) for n in names]
+        frames = sorted({m.frame for m in mk})
+        R, p = self.forward_kinematics(q, frames)
+        col = {f: i for i, f in enumerate(frames)}
+        out = np.empty((R.shape[0], len(mk), 3))
+        for k, m in enumerate(mk):
+            j = col[m.frame]
+            out[:, k] = p[:, j] + R[:, j] @ m.location_m
+        return out
+
+    def with_markers(self, markers) -> "Model":
+        """A copy with ``markers`` (list of Marker) in place of the model's."""
+        import copy
+        out = copy.copy(self)
+        Model.__init__(out, self.name, self.coordinates, self.nodes, self.couplers, self.bodies, self.source,
+                       self.tree, markers=markers)
+        return out
 
     def has_frame(self, name: str) -> bool:
         return name in self._node_index
@@ -143,7 +189,8 @@ class Model:
             else:
                 nodes.append(node)
         out = copy.copy(self)
-        Model.__init__(out, self.name, self.coordinates, nodes, self.couplers, self.bodies, self.source, self.tree)
+        Model.__init__(out, self.name, self.coordinates, nodes, self.couplers, self.bodies, self.source, self.tree,
+                       markers=self.markers)
         return out
 
     def compiled(self):
