@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# CPU build of torch first (a bare requirement would pull a CUDA build).
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[predict,fusion,stats,c3d,test,bench]'
+	$(BIN)/pip install --quiet -e '.[predict,fusion,stats,test,bench]'
 	# compile the numba kernels now, not on the first imukin ik / fuse (docs/benchmarks.md, "First use")
 	$(BIN)/python -m imukin.apps.precompile
 	touch $(STAMP)

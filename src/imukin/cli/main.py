@@ -319,8 +319,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_os_ik, progress_unit="frames")
 
     c = sub.add_parser("inspect", help="what a reader finds in a file: sensors, rate, channels, rows, NaNs, gaps; "
+                                       "for a marker file: markers, units, frames, missing and longest gap per marker; "
                                        "for an .osim model: bodies, coordinates and ranges, IMU frames, couplers")
-    c.add_argument("file", metavar="FILE", help="any IMU file or folder imukin reads, or an OpenSim .osim model")
+    c.add_argument("file", metavar="FILE", help="any IMU file or folder imukin reads, a marker file (.trc, .c3d), "
+                                               "or an OpenSim .osim model")
     c.add_argument("--rate", type=float, metavar="HZ", help=_RATE)
     c.add_argument("--json", action="store_true", help="print the report as JSON only (model ranges in deg / m; "
                    "default: text)")

@@ -12,7 +12,7 @@ import numpy as np
 from imukin.errors import InputError
 from imukin.io.files import is_file, read_text
 from imukin.io.table import SensorData
-from imukin.io import apdm, storage, xsens
+from imukin.io import apdm, markers, storage, xsens
 from imukin.io import csv as icsv
 from imukin.io.csv import uniform_rate
 from imukin.io.table import check_unit_quaternions
@@ -20,7 +20,8 @@ from imukin.io.table import check_unit_quaternions
 __all__ = ["inspect_file", "InspectReport"]
 
 SUPPORTED = ("OpenSim .sto (DataType Quaternion or Vec3), OpenSim .mot, Xsens MT Manager .txt "
-             "(or a folder of them), OpenSense XsensDataReaderSettings .xml, APDM .csv, imukin .csv")
+             "(or a folder of them), OpenSense XsensDataReaderSettings .xml, APDM .csv, imukin .csv, "
+             "marker files .trc and .c3d")
 
 
 @dataclass
@@ -30,7 +31,10 @@ class InspectReport:
     sensors: names (IMU formats) or coordinate labels (.mot); channels:
     {sensor: [channel, ...]}; nan_counts: {sensor: {channel: NaN values}};
     gaps: {sensor: {"count": runs of rows with NaN, "longest": samples}};
-    rate_hz / duration_s are None when unknown.
+    rate_hz / duration_s are None when unknown. Marker files (.trc, .c3d): sensors are the markers,
+    ``units`` the file's length unit, ``frames`` [first, last] frame number, and ``markers``
+    {marker: {"missing_frames", "percent_missing", "gaps", "longest_gap_frames", "longest_gap_s"}};
+    a C3D's analog channels and events are listed in ``notes``.
     """
 
     path: str
@@ -44,6 +48,9 @@ class InspectReport:
     duration_s: float | None
     in_degrees: bool | None = None
     notes: list[str] = field(default_factory=list)
+    units: str | None = None
+    frames: list[int] | None = None
+    markers: dict[str, dict] | None = None
 
     def lines(self) -> list[str]:
         """Human-readable summary, one item a line."""
@@ -53,7 +60,15 @@ class InspectReport:
                f"  rows: {self.n_rows}, rate: {rate}, duration: {dur}"]
         if self.in_degrees is not None:
             out.append(f"  inDegrees: {'yes' if self.in_degrees else 'no'}")
-        if "coordinates" in self.channels:
+        if self.markers is not None:
+            out.append(f"  {len(self.sensors)} markers, units {self.units}, frames {self.frames[0]}-{self.frames[1]}")
+            width = max([len(s) for s in self.sensors] + [6])
+            out.append(f"  {'marker':<{width}}  missing  gaps  longest gap")
+            for s in self.sensors:
+                d = self.markers[s]
+                gap = (f"{d['longest_gap_frames']} frames ({d['longest_gap_s']:.3f} s)" if d["gaps"] else "-")
+                out.append(f"  {s:<{width}}  {d['percent_missing']:6.1f}%  {d['gaps']:4d}  {gap}")
+        elif "coordinates" in self.channels:
             nan_total = sum(sum(d.values()) for d in self.nan_counts.values())
             out.append(f"  {len(self.sensors)} columns: {', '.join(self.sensors)}")
             out.append(f"  NaN values: {nan_total}")
@@ -128,6 +143,8 @@ def _inspect(path: Path, rate_hz) -> InspectReport:
     if not path.exists():
         raise InputError("file not found", path=path)
     ext = path.suffix.lower()
+    if ext in (".trc", ".c3d"):
+        return _marker_report(path, markers.read_markers(path))
     if ext in (".sto", ".mot"):
         dtype = _sto_datatype(path).lower()
         if dtype == "quaternion":
@@ -190,6 +207,34 @@ def _inspect(path: Path, rate_hz) -> InspectReport:
         rel, rate, sensors, src = xsens.load_sensors(files, xsens.sensor_names_of(files, None), rate_hz)
         return _imu_report(path, "xsens txt", rel if rate is None else rel / rate, rate, sensors, notes)
     raise InputError("format not recognised", path=path, hint=f"supported: {SUPPORTED}")
+
+
+def _marker_report(path: Path, table) -> InspectReport:
+    """Markers, rate, units, frames, duration, percent missing and longest gap (frames, s) per marker."""
+    n = table.n_frames
+    miss = table.missing
+    per: dict[str, dict] = {}
+    for k, name in enumerate(table.names):
+        cnt, longest = _runs(miss[:, k])
+        per[name] = {"missing_frames": int(miss[:, k].sum()),
+                     "percent_missing": float(100.0 * miss[:, k].mean()) if n else 0.0,
+                     "gaps": cnt, "longest_gap_frames": longest, "longest_gap_s": longest / table.rate_hz}
+    notes = []
+    if table.analog is not None:
+        a = table.analog
+        chans = ", ".join(f"{nm} [{u}]" if u else nm for nm, u in zip(a.names, a.units))
+        notes.append(f"analog: {len(a.names)} channels at {a.rate_hz:g} Hz: {chans}")
+    if table.events:
+        notes.append(f"events: {len(table.events)}: " + ", ".join(
+            f"{e.context + ' ' if e.context else ''}{e.label} {e.time_s:.3f} s" for e in table.events))
+    fmt = "trc markers" if path.suffix.lower() == ".trc" else "c3d markers"
+    frames = [int(table.frame_numbers[0]), int(table.frame_numbers[-1])] if n else [0, 0]
+    return InspectReport(str(path), fmt, list(table.names), table.rate_hz,
+                         {m: ["xyz"] for m in table.names}, n,
+                         {m: {"xyz": per[m]["missing_frames"]} for m in table.names},
+                         {m: {"count": per[m]["gaps"], "longest": per[m]["longest_gap_frames"]} for m in table.names},
+                         float(table.time_s[-1] - table.time_s[0]) if n else 0.0,
+                         notes=notes, units=table.units, frames=frames, markers=per)
 
 
 def _rate_or_none(header, t) -> float | None:

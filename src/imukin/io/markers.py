@@ -277,18 +277,18 @@ def read_trc(path: str | os.PathLike) -> MarkerTable:
 
     # data: from line 6 (blank lines before it skipped, as OpenSim does)
     width = 2 + 3 * m
-    rows, linenos, blank_at = [], [], None
+    rows, linenos, blank_at, warned = [], [], None, False
     for j in range(5, len(lines)):
         raw = lines[j]
         if not raw.strip():
             if rows and blank_at is None:
                 blank_at = j + 1
             continue
-        if blank_at is not None and rows:
+        if blank_at is not None and not warned:
             n_after = sum(1 for ln in lines[j:] if ln.strip())
             warnings.warn(f"{path}:{blank_at}: blank line inside the data; OpenSim's TRCFileAdapter stops reading "
                           f"there (dropping the {n_after} rows after it); imukin reads them", stacklevel=2)
-            blank_at = -1  # warned once
+            warned = True
         cells = _tabs(raw)
         if len(cells) > width:
             extra = cells[width:]
@@ -436,8 +436,8 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
     used = int(np.asarray(_param(params, "POINT", "USED", [0])).reshape(-1)[0]) if pts.size else 0
     n_pts = pts.shape[1] if pts.ndim == 3 else 0
     if used == 0 or n_pts == 0:
-        raise InputError("C3D has no marker points (POINT:USED is 0); it holds analog or force data only", path=path,
-                         hint="export the trial with its markers (trajectories) from the capture software")
+        raise InputError("C3D has no marker points (POINT:USED is 0)", path=path,
+                         hint="export the trial with its marker trajectories from the capture software")
     labels = _labels(params, "POINT", n_pts)
     not_markers = set()
     for key in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS"):
