@@ -462,6 +462,15 @@ def test_c3d_errors(tmp_path):
         read_c3d(_write_c3d(tmp_path / "in.c3d", units="in"))
     with pytest.raises(InputError, match="POINT:UNITS is blank"):
         read_c3d(_write_c3d(tmp_path / "blank.c3d", units=""))
+    whole = C3D.read_bytes()
+    for cut in (100, 600, 7000, 300_000, len(whole) - 512):
+        part = tmp_path / f"cut{cut}.c3d"
+        part.write_bytes(whole[:cut])
+        with pytest.raises(InputError, match="not a readable C3D|truncated") as e:
+            read_c3d(part)
+        assert str(part) in str(e.value)
+    with pytest.raises(InputError, match=r"truncated: its header announces 1103 frames, the file holds 286"):
+        read_c3d(tmp_path / "cut300000.c3d")
     junk = tmp_path / "junk.c3d"
     junk.write_bytes(b"not a c3d at all" * 10)
     with pytest.raises(InputError, match="not a readable C3D"):

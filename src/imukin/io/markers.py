@@ -418,7 +418,8 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
     stored frame (``frame_numbers`` carry the file's frame numbers). POINT:UNITS gives the scale,
     POINT:RATE the rate. Kept besides: residuals (metres), analog channels (ANALOG:LABELS/UNITS/RATE,
     values as ezc3d scales them) and events (EVENT:LABELS/CONTEXTS/TIMES). InputError: not a readable
-    C3D, no marker points, units not mm/cm/m, duplicate marker names.
+    C3D, truncated (fewer frames than its header announces; ezc3d alone reads the part that is there),
+    no marker points or no frames, units not mm/cm/m, duplicate marker names.
     """
     path = Path(path)
     if not path.is_file():
@@ -433,11 +434,17 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
         raise InputError(f"not a readable C3D file ({exc})", path=path) from None
     params = c3d["parameters"]
     pts = np.asarray(c3d["data"]["points"], dtype=float)  # (4, P, N)
-    used = int(np.asarray(_param(params, "POINT", "USED", [0])).reshape(-1)[0]) if pts.size else 0
+    used = int(np.asarray(_param(params, "POINT", "USED", [0])).reshape(-1)[0])
     n_pts = pts.shape[1] if pts.ndim == 3 else 0
     if used == 0 or n_pts == 0:
         raise InputError("C3D has no marker points (POINT:USED is 0)", path=path,
                          hint="export the trial with its marker trajectories from the capture software")
+    announced = _header_frames(path)
+    n_read = pts.shape[2] if pts.ndim == 3 else 0
+    if announced is not None and n_read < announced:
+        # ezc3d reads what is there and shrinks its header to match: the file's own header tells
+        raise InputError(f"C3D is truncated: its header announces {announced} frames, the file holds {n_read}",
+                         path=path, hint="copy or export the file again")
     labels = _labels(params, "POINT", n_pts)
     not_markers = set()
     for key in ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS"):
@@ -446,6 +453,8 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
     if not idx:
         raise InputError(f"C3D has no marker points: all {n_pts} points are model outputs "
                          "(POINT:ANGLES/FORCES/MOMENTS/POWERS/SCALARS)", path=path)
+    if n_read == 0:
+        raise InputError("C3D has marker points but no frames", path=path)
     names = [labels[i] for i in idx]
     dups = _duplicates(names)
     if dups:
@@ -474,6 +483,23 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
     return MarkerTable(time_s=np.arange(n) / rate, names=names, positions_m=pos, rate_hz=rate, units=units,
                        frame_numbers=first + np.arange(n), source=str(path), residuals=resid,
                        analog=analog, events=events)
+
+
+def _header_frames(path: Path) -> int | None:
+    """Frames the C3D header announces (last - first + 1), read from the file's own first block; None when
+    the 16-bit header cannot hold the count (long trials keep it in POINT:FRAMES) or is unreadable."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+        if len(head) < 20 or head[0] < 1:
+            return None
+        fh.seek(512 * (head[0] - 1) + 3)  # the parameter section's processor-type byte
+        proc = fh.read(1)
+    big = proc == b"\x56"  # processor type 86: MIPS, big-endian; 84 Intel and 85 DEC are little-endian
+    w = np.frombuffer(head[:20], dtype=">u2" if big else "<u2")
+    first, last = int(w[3]), int(w[4])
+    if last < first or last == 65535:
+        return None
+    return last - first + 1
 
 
 def _analog(c3d, params) -> AnalogData | None:
