@@ -479,6 +479,30 @@ def test_c3d_errors(tmp_path):
         read_c3d(tmp_path / "none.c3d")
 
 
+def _mutated(tmp_path, name, edits, keep=None) -> Path:
+    b = bytearray(C3D.read_bytes()[:keep])
+    for pos, val in edits:
+        b[pos] = val
+    f = tmp_path / name
+    f.write_bytes(bytes(b))
+    return f
+
+
+def test_c3d_that_crashes_or_hangs_ezc3d_is_one_error(tmp_path, monkeypatch):
+    """Corrupt parameter sections found by fuzzing: ezc3d 1.7 dies of SIGSEGV on the first and loops forever
+    on the second. read_c3d runs ezc3d in a child process, so both are an InputError and the caller lives."""
+    import imukin.io.markers as mk
+    crash = _mutated(tmp_path, "crash.c3d", [(280, 196), (3237, 228), (4296, 138), (6556, 166)])
+    with pytest.raises(InputError, match=r"not a readable C3D file \(ezc3d crashed on it") as e:
+        read_c3d(crash)
+    assert str(crash) in str(e.value) and "corrupt" in str(e.value)
+    monkeypatch.setattr(mk, "C3D_TIMEOUT_S", 2.0)
+    hang = _mutated(tmp_path, "hang.c3d", [(5449, 88), (6371, 167)], keep=20000)
+    with pytest.raises(InputError, match=r"ezc3d gave no answer within 2 s"):
+        read_c3d(hang)
+    assert read_c3d(C3D).n_frames == 1103  # and the next read works
+
+
 # ------------------------------------------------------------------ MarkerTable
 
 def test_marker_table_api():

@@ -424,16 +424,9 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found" if not path.exists() else "not a regular file", path=path)
-    try:
-        import ezc3d
-    except ImportError:  # a runtime dependency; only a broken install lacks it
-        raise InputError("reading .c3d needs the ezc3d package", path=path, hint="pip install ezc3d") from None
-    try:
-        c3d = ezc3d.c3d(str(path), extract_forceplat_data=False)
-    except Exception as exc:  # ezc3d raises RuntimeError/IOError with C++ messages
-        raise InputError(f"not a readable C3D file ({exc})", path=path) from None
+    c3d = _load_c3d(path)
     params = c3d["parameters"]
-    pts = np.asarray(c3d["data"]["points"], dtype=float)  # (4, P, N)
+    pts = c3d["points"]  # (4, P, N)
     used = int(np.asarray(_param(params, "POINT", "USED", [0])).reshape(-1)[0])
     n_pts = pts.shape[1] if pts.ndim == 3 else 0
     if used == 0 or n_pts == 0:
@@ -468,21 +461,109 @@ def read_c3d(path: str | os.PathLike) -> MarkerTable:
         raise InputError("POINT:UNITS is blank: cannot tell mm from m", path=path,
                          hint="set POINT:UNITS in the capture software's export (usually mm)")
     units, scale = unit_scale(raw_units, path=path, what="POINT:UNITS")
-    rate = float(np.asarray(_param(params, "POINT", "RATE", [c3d["header"]["points"]["frame_rate"]])).reshape(-1)[0])
+    rate = float(np.asarray(_param(params, "POINT", "RATE", [c3d["point_rate"]])).reshape(-1)[0])
     xyz = np.transpose(pts[:3, idx, :], (2, 1, 0))  # (N, M, 3)
-    res = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=float)
+    res = c3d["residuals"]
     res = res[0, idx, :].T if res.size else np.zeros(xyz.shape[:2])
     invalid = (res < 0) | np.isnan(xyz).any(axis=2)
     pos = xyz / scale
     pos[invalid] = np.nan
     resid = np.where(invalid, np.nan, res / scale)
     n = pos.shape[0]
-    first = int(c3d["header"]["points"]["first_frame"]) + 1  # ezc3d counts from 0, the file from 1
+    first = c3d["first_frame"] + 1  # ezc3d counts from 0, the file from 1
     analog = _analog(c3d, params)
     events = _events(params, rate, first)
     return MarkerTable(time_s=np.arange(n) / rate, names=names, positions_m=pos, rate_hz=rate, units=units,
                        frame_numbers=first + np.arange(n), source=str(path), residuals=resid,
                        analog=analog, events=events)
+
+
+#: parameter groups read_c3d uses (only these cross from the reading process)
+_C3D_GROUPS = ("POINT", "ANALOG", "EVENT")
+
+
+def _ezc3d_payload(path: str) -> dict:
+    """What read_c3d needs from ``ezc3d.c3d(path)``, as plain arrays, lists and numbers (picklable)."""
+    import ezc3d
+    c = ezc3d.c3d(path, extract_forceplat_data=False)
+    params = {}
+    for g in _C3D_GROUPS:
+        if g in c["parameters"]:
+            grp = c["parameters"][g]
+            params[g] = {k: {"value": grp[k]["value"]} for k in grp if k != "__METADATA__"}
+    return {"parameters": params,
+            "points": np.asarray(c["data"]["points"], dtype=float),
+            "residuals": np.asarray(c["data"]["meta_points"]["residuals"], dtype=float),
+            "analogs": np.asarray(c["data"]["analogs"], dtype=float),
+            "first_frame": int(c["header"]["points"]["first_frame"]),
+            "point_rate": float(c["header"]["points"]["frame_rate"]),
+            "analog_rate": float(c["header"]["analogs"]["frame_rate"])}
+
+
+#: the reading process's time limit: C3D_TIMEOUT_S + 20 s per 100 MB of file (ezc3d reads ~100 MB/s)
+C3D_TIMEOUT_S = 30.0
+
+
+def _limit_memory(file_bytes: int) -> None:
+    """Cap the reading process's address space: a corrupt header can ask ezc3d for any amount of memory."""
+    try:
+        import resource
+        with open("/proc/self/statm") as fh:
+            now = int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+        cap = now + int(2e9) + 100 * file_bytes
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+        if hard == resource.RLIM_INFINITY or cap < hard:
+            resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    except (OSError, ValueError, ImportError):  # no /proc or no resource module: no cap
+        pass
+
+
+def _ezc3d_child(conn, path: str) -> None:
+    try:
+        _limit_memory(os.path.getsize(path))
+        conn.send(("ok", _ezc3d_payload(path)))
+    except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent as text
+        conn.send(("error", f"{exc}"))
+    finally:
+        conn.close()
+
+
+def _load_c3d(path: Path) -> dict:
+    """Read with ezc3d in a forked process: ezc3d (C++) crashes (SIGSEGV) or loops forever on some corrupt
+    files, which would take the caller down with it. Where fork is unavailable, in this process."""
+    try:
+        import ezc3d  # noqa: F401 - imported before the fork, so the child starts with it loaded
+    except ImportError:  # a runtime dependency; only a broken install lacks it
+        raise InputError("reading .c3d needs the ezc3d package", path=path, hint="pip install ezc3d") from None
+    import multiprocessing as mp
+    if "fork" not in mp.get_all_start_methods():
+        try:
+            return _ezc3d_payload(str(path))
+        except Exception as exc:  # ezc3d raises RuntimeError/IOError with C++ messages
+            raise InputError(f"not a readable C3D file ({exc})", path=path) from None
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_ezc3d_child, args=(child, str(path)), daemon=True)
+    timeout_s = C3D_TIMEOUT_S + 20.0 * path.stat().st_size / 1e8  # a loop in ezc3d never ends
+    proc.start()
+    child.close()
+    try:
+        if not parent.poll(timeout_s):
+            raise InputError(f"not a readable C3D file (ezc3d gave no answer within {timeout_s:.0f} s)", path=path,
+                             hint="the file is probably corrupt")
+        status, payload = parent.recv()
+    except EOFError:
+        proc.join(5)
+        raise InputError(f"not a readable C3D file (ezc3d crashed on it, exit code {proc.exitcode})", path=path,
+                         hint="the file is probably corrupt") from None
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join(5)
+        parent.close()
+    if status != "ok":
+        raise InputError(f"not a readable C3D file ({payload})", path=path)
+    return payload
 
 
 def _header_frames(path: Path) -> int | None:
@@ -503,7 +584,7 @@ def _header_frames(path: Path) -> int | None:
 
 
 def _analog(c3d, params) -> AnalogData | None:
-    a = np.asarray(c3d["data"]["analogs"], dtype=float)
+    a = c3d["analogs"]
     if a.ndim != 3 or a.shape[1] == 0 or a.shape[2] == 0:
         return None
     n_ch = a.shape[1]
@@ -511,7 +592,7 @@ def _analog(c3d, params) -> AnalogData | None:
     units = [str(u).strip() for u in (_param(params, "ANALOG", "UNITS", []) or [])][:n_ch]
     units += [""] * (n_ch - len(units))
     rate = _param(params, "ANALOG", "RATE")
-    rate = float(np.asarray(rate).reshape(-1)[0]) if rate is not None else float(c3d["header"]["analogs"]["frame_rate"])
+    rate = float(np.asarray(rate).reshape(-1)[0]) if rate is not None else c3d["analog_rate"]
     values = a[0].T  # (K, C)
     return AnalogData(names=names, units=units, rate_hz=rate, values=values, time_s=np.arange(values.shape[0]) / rate)
 
