@@ -255,6 +255,13 @@ def seeds(group: str) -> list[Seed]:
     elif group == "toml":
         out.append(Seed("full config", ".toml", _TOML_SEED.encode(), "toml"))
         out.append(Seed("minimal config", ".toml", b'[trial]\nmodel = "m.osim"\norientations = "o.sto"\n', "toml"))
+    elif group == "trc":
+        if real:
+            out.append(Seed("gait2354 walk1", ".trc", _cut_lines(SHARED / "gait2354" / "subject01_walk1.trc", 6,
+                                                                 lambda ls: 6), "table"))
+        markers_dir = Path(__file__).resolve().parents[1] / "data" / "markers"
+        for f in ("exampleFormat.trc", "dataWithNaNsOfDifferentCases.trc"):
+            out.append(Seed(f, ".trc", (markers_dir / f).read_bytes(), "table"))
     elif group == "inspect":
         for g in ("xsens", "apdm", "sto", "vec3", "mot", "csv", "mapping"):
             out += seeds(g)
@@ -378,6 +385,11 @@ def _run_csv(path):
     return read_csv(path)
 
 
+def _run_trc(path):
+    from imukin.io import read_trc
+    return read_trc(path)
+
+
 def _run_inspect(path):
     from imukin.io import inspect_file
     return inspect_file(path).lines()
@@ -424,6 +436,7 @@ TARGETS: dict[str, Target] = {t.name: t for t in [
     Target("vec3_sto", "vec3", _run_vec3, stem="accelerations"),
     Target("mot", "mot", _run_mot, stem="ik"),
     Target("csv", "csv", _run_csv, stem="trial"),
+    Target("trc", "trc", _run_trc, stem="trial"),
     Target("inspect", "inspect", _run_inspect, stem="MT_trial"),
     Target("placer_setup", "placer", _run_placer, stem="setup"),
     Target("ik_setup", "iksetup", _run_iksetup, stem="setup"),
@@ -805,6 +818,9 @@ def _arrays(obj, name="result"):
     elif isinstance(obj, MotionTable):
         yield "time_s", obj.time_s
         yield "values", obj.values
+    elif obj.__class__.__name__ == "MarkerTable":
+        yield "time_s", obj.time_s
+        yield "positions_m", obj.positions_m
     elif isinstance(obj, tuple):
         for k, v in enumerate(obj):
             yield from _arrays(v, f"{name}[{k}]")
@@ -837,8 +853,16 @@ def check_result(obj) -> str | None:
         t = obj[0] if isinstance(obj, tuple) else obj.time_s
         if t.size and (not np.isfinite(t).all() or (np.diff(t) <= 0).any()):
             return "time_s not finite and strictly increasing"
-    if isinstance(obj, ImuTable) and not (np.isfinite(obj.rate_hz) and obj.rate_hz > 0):
-        return f"rate_hz {obj.rate_hz!r}"
+    if obj.__class__.__name__ == "MarkerTable":
+        t = obj.time_s
+        if t.size and (not np.isfinite(t).all() or (np.diff(t) <= 0).any()):
+            return "time_s not finite and strictly increasing"
+        miss = np.isnan(obj.positions_m)
+        if (miss.any(axis=2) != miss.all(axis=2)).any():
+            return "a marker partly missing (some coordinates NaN, others not)"
+    if isinstance(obj, ImuTable) or obj.__class__.__name__ == "MarkerTable":
+        if not (np.isfinite(obj.rate_hz) and obj.rate_hz > 0):
+            return f"rate_hz {obj.rate_hz!r}"
     for attr in ("sensor_to_opensim_rad",):
         v = getattr(obj, attr, None)
         if v is not None and not np.isfinite(np.asarray(v, float)).all():

@@ -1,7 +1,7 @@
 """Every reader, fed corrupted, truncated, re-encoded and adversarial files, gives a clear error or a sane answer.
 
 Bounded and reproducible for CI: hypothesis with ``derandomize=True``, no example database, a fixed
-``max_examples`` per reader (CASES below, 1,410 cases in all, ~30-60 s). The mutations and the oracle are in
+``max_examples`` per reader (CASES below, 1,510 cases in all, ~30-60 s). The mutations and the oracle are in
 harness.py; the long run is ``tests/fuzz/run_fuzz.py`` (docs/robustness.md).
 """
 
@@ -16,7 +16,7 @@ from tests.fuzz import harness as H
 
 #: examples per reader in the suite (the long run does many more)
 CASES = {"xsens": 150, "xsens_trial": 80, "xsens_mapping": 80, "apdm": 100, "delsys": 100, "sto": 120,
-         "vec3_sto": 80, "mot": 120, "csv": 120, "inspect": 150, "placer_setup": 80, "ik_setup": 80,
+         "vec3_sto": 80, "mot": 120, "csv": 120, "trc": 100, "inspect": 150, "placer_setup": 80, "ik_setup": 80,
          "osim": 50, "toml": 100}
 assert set(CASES) == set(H.TARGETS)
 
@@ -53,7 +53,7 @@ def test_reader_survives_mutations(name):
     run()
 
 
-@pytest.mark.parametrize("name", ["xsens", "apdm", "delsys", "sto", "vec3_sto", "mot", "csv"])
+@pytest.mark.parametrize("name", ["xsens", "apdm", "delsys", "sto", "vec3_sto", "mot", "csv", "trc"])
 @pytest.mark.parametrize("encoding", ["utf-8-sig", "utf-16", "utf-32", "crlf"])
 def test_encoding_variants_read_the_same(name, encoding):
     """A byte-order-marked UTF-8/16/32 copy (or CRLF line ends) of every seed reads as the original."""
