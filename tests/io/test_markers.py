@@ -315,6 +315,12 @@ def test_write_refuses_to_clobber_and_bad_units(tmp_path):
     assert f.read_text() != before
     with pytest.raises(InputError, match="'inch'"):
         write_trc(tab, tmp_path / "p.trc", units="inch")
+    tabbed = MarkerTable(time_s=tab.time_s, names=["a\tb", "c", "d"], positions_m=tab.positions_m, rate_hz=100.0)
+    with pytest.raises(InputError, match="cannot be written to a TRC"):
+        write_trc(tabbed, tmp_path / "q.trc")
+    with pytest.raises(InputError, match="no frames"):
+        write_trc(MarkerTable(time_s=np.empty(0), names=["a"], positions_m=np.empty((0, 1, 3)), rate_hz=100.0),
+                  tmp_path / "r.trc")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o.trc"]  # nothing half written
 
 
@@ -541,6 +547,8 @@ def test_marker_table_checks():
         MarkerTable(time_s=[0, 1], names=["a", "b"], positions_m=p, rate_hz=1.0)
     with pytest.raises(InputError, match="rate_hz"):
         MarkerTable(time_s=[0, 1, 2], names=["a", "b"], positions_m=p, rate_hz=0.0)
+    with pytest.raises(InputError, match="inf"):
+        MarkerTable(time_s=[0, 1, 2], names=["a", "b"], positions_m=np.full((3, 2, 3), np.inf), rate_hz=1.0)
 
 
 def test_read_markers_dispatch(tmp_path):

@@ -98,6 +98,8 @@ class MarkerTable:
         if dups:
             raise InputError("duplicate marker names: " + ", ".join(dups), **where,
                              hint="every marker needs its own name")
+        if np.isinf(p).any():
+            raise InputError("positions_m holds inf (a missing marker is NaN)", **where)
         # a marker is present or missing as a whole, so every consumer sees the same mask
         bad = np.isnan(p).any(axis=2)
         if bad.any() and not np.isnan(p[bad]).all():
@@ -372,7 +374,13 @@ def write_trc(table: MarkerTable, path: str | os.PathLike, *, units: str = "mm",
     """
     path = Path(path)
     units, scale = unit_scale(units, what="units")
+    bad = [nm for nm in table.names if not nm or any(ch in nm for ch in "\t\r\n")]
+    if bad:
+        raise InputError(f"marker names {bad!r} cannot be written to a TRC (empty, or holding a tab or line break)",
+                         path=path, hint="rename them with MarkerTable(..., names=...)")
     n, m = table.positions_m.shape[:2]
+    if n == 0:
+        raise InputError("no frames to write", path=path)
     rate = _fmt(table.rate_hz)
     first = int(table.frame_numbers[0]) if n else 1
     head = [f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
