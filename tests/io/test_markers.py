@@ -12,7 +12,7 @@ import pytest
 
 from imukin.errors import InputError
 from imukin.io import (MarkerEvent, MarkerTable, inspect_file, read_c3d, read_markers, read_trc, write_trc)
-from tests.conftest import SHARED, need, require
+from tests.conftest import SHARED, missing, need
 
 HERE = Path(__file__).resolve().parents[1] / "data" / "markers"
 C3D = HERE / "walking5.c3d"
@@ -395,11 +395,35 @@ def test_c3d_analog_against_opensim_table(opensim):
     np.testing.assert_array_equal(tab.analog.channel("Fz2"), tab.analog.values[:, 8])
 
 
-def _write_c3d(path: Path, *, names=("A", "B", "C"), n=20, rate=100.0, units="m", first_frame=11,
-               residual_missing=(), events=(), extra=None):
+def _need_ezc3d():
+    """ezc3d installed (not imported here: see _in_child)."""
+    import importlib.util
+    if importlib.util.find_spec("ezc3d") is None:
+        missing("module 'ezc3d'; install the package: pip install -e .")
+
+
+def _in_child(fn, *args, **kwargs):
+    """Run ``fn`` in a forked process: ezc3d and OpenSim must not share one process (their SWIG modules share
+    a type table; whichever registers std::vector<int> second fails on it), and other tests here use OpenSim."""
+    import multiprocessing as mp
+    proc = mp.get_context("fork").Process(target=fn, args=args, kwargs=kwargs)
+    proc.start()
+    proc.join(60)
+    assert proc.exitcode == 0, f"writing the test C3D failed in its process (exit {proc.exitcode})"
+
+
+def _write_c3d(path: Path, **kwargs):
+    """A C3D written with ezc3d (see _write_c3d_here), in a child process."""
+    _need_ezc3d()
+    _in_child(_write_c3d_here, path, **kwargs)
+    return path
+
+
+def _write_c3d_here(path: Path, *, names=("A", "B", "C"), n=20, rate=100.0, units="m", first_frame=11,
+                    residual_missing=(), events=(), extra=None):
     """A C3D written with ezc3d: marker k at (k, 2k, 3k) + frame/1000 metres-or-units; ``residual_missing``
     (frame, marker) pairs get residual -1."""
-    ezc3d = require("ezc3d")
+    import ezc3d
     c = ezc3d.c3d()
     c["parameters"]["POINT"]["RATE"]["value"] = [rate]
     c["parameters"]["POINT"]["LABELS"]["value"] = list(names)
@@ -455,10 +479,14 @@ def test_c3d_model_outputs_are_not_markers(tmp_path):
 
 
 def test_c3d_errors(tmp_path):
-    ezc3d = require("ezc3d")
-    empty = ezc3d.c3d()
-    del empty["data"]["rotations"]  # ezc3d 1.7 cannot write its own empty rotations block
-    empty.write(str(tmp_path / "nopoints.c3d"))
+    _need_ezc3d()
+
+    def write_empty(path):
+        import ezc3d
+        empty = ezc3d.c3d()
+        del empty["data"]["rotations"]  # ezc3d 1.7 cannot write its own empty rotations block
+        empty.write(str(path))
+    _in_child(write_empty, tmp_path / "nopoints.c3d")
     with pytest.raises(InputError, match="no marker points") as e:
         read_c3d(tmp_path / "nopoints.c3d")
     assert "nopoints.c3d" in str(e.value)

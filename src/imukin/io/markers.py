@@ -539,10 +539,11 @@ def _ezc3d_child(conn, path: str) -> None:
 def _load_c3d(path: Path) -> dict:
     """Read with ezc3d in a forked process: ezc3d (C++) crashes (SIGSEGV) or loops forever on some corrupt
     files, which would take the caller down with it. Where fork is unavailable, in this process."""
-    try:
-        import ezc3d  # noqa: F401 - imported before the fork, so the child starts with it loaded
-    except ImportError:  # a runtime dependency; only a broken install lacks it
-        raise InputError("reading .c3d needs the ezc3d package", path=path, hint="pip install ezc3d") from None
+    import importlib.util
+    # ezc3d is imported only in the child: its SWIG module and OpenSim's share SWIG's type table, and with
+    # both loaded in one process std::vector<int> arguments fail in whichever module registered second
+    if importlib.util.find_spec("ezc3d") is None:  # a runtime dependency; only a broken install lacks it
+        raise InputError("reading .c3d needs the ezc3d package", path=path, hint="pip install ezc3d")
     import multiprocessing as mp
     if "fork" not in mp.get_all_start_methods():
         try:
