@@ -1,0 +1,288 @@
+"""imukin's ScaleTool against OpenSim 4.6's on gait2354 subject01 (reference made here with ``opensim``).
+
+Both tools run the shared setup rewritten with absolute input paths, writing into their own tmp folder.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import warnings
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import SHARED, need
+
+GAIT = SHARED / "gait2354"
+INPUTS = ("gait2354_simbody.osim", "gait2354_Scale_MarkerSet.xml", "subject01_static.trc")
+
+
+def _setup_text(edit=None) -> str:
+    txt = need(GAIT / "subject01_Setup_Scale.xml").read_text()
+    txt = txt.replace("<output_marker_file> Unassigned", "<output_marker_file> subject01_markers_placed.xml")
+    return edit(txt) if edit else txt
+
+
+def _write_setup(folder: Path, edit=None) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in INPUTS:   # OpenSim joins the setup's folder and an input path as strings: links, not absolute paths
+        if not (folder / n).exists():
+            (folder / n).symlink_to(need(GAIT / n))
+    p = folder / "setup.xml"
+    p.write_text(_setup_text(edit))
+    return p
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, opensim):
+    """OpenSim 4.6's ScaleTool outputs in a tmp folder."""
+    d = tmp_path_factory.mktemp("opensim_scale")
+    setup = _write_setup(d)
+    assert opensim.ScaleTool(str(setup)).run()
+    return d
+
+
+@pytest.fixture(scope="module")
+def ours(tmp_path_factory):
+    from imukin.calibration.scale import run_scale_setup
+    d = tmp_path_factory.mktemp("imukin_scale")
+    setup = _write_setup(d)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = run_scale_setup(setup)
+    res.caught = [str(x.message) for x in w]
+    return d, res
+
+
+def _scales(path: Path) -> dict[str, np.ndarray]:
+    root = ET.parse(path).getroot()
+    return {s.findtext("segment").strip(): np.array([float(v) for v in s.findtext("scales").split()])
+            for s in root.iter("Scale")}
+
+
+def test_scale_factors_match_shipped_and_opensim(ours, reference):
+    _, res = ours
+    shipped = _scales(need(GAIT / "subject01_scaleSet_applied.xml"))
+    for body, s in shipped.items():
+        # the shipped file holds 6 significant digits: ours rounded the same way must equal it
+        assert [float(f"{v:g}") for v in res.scales[body]] == list(s), body
+        assert np.abs(res.scales[body] - s).max() <= 5e-6 * abs(s).max()
+    # full precision: OpenSim writes the factor into each body's mesh scale_factors (1 1 1 before)
+    ref = ET.parse(reference / "subject01_scaledOnly.osim").getroot()
+    for b in ref.iter("Body"):
+        mesh = b.find("attached_geometry/Mesh")
+        if mesh is not None:
+            full = np.array([float(v) for v in mesh.findtext("scale_factors").split()])
+            assert np.abs(res.scales[b.get("name")] - full).max() < 1e-12, b.get("name")
+
+
+def test_scale_set_applied_layout_matches_opensim(ours, reference):
+    d, _ = ours
+    a = (d / "subject01_scaleSet_applied.xml").read_text()
+    b = (reference / "subject01_scaleSet_applied.xml").read_text()
+    assert a == b
+
+
+def _frames_in_ground(osim, path: Path, q: dict | None = None):
+    m = osim.Model(str(path))
+    s = m.initSystem()
+    if q:
+        for c in m.getCoordinateSet():
+            if c.getName() in q:
+                c.setValue(s, q[c.getName()], False)
+        m.realizePosition(s)
+    out = {}
+    for f in m.getComponentsList():
+        if isinstance(f, osim.Component):
+            pass
+    for cls in ("PhysicalOffsetFrame", "Body"):
+        pass
+    for fr in m.getComponentsList():
+        cn = fr.getConcreteClassName()
+        if cn in ("PhysicalOffsetFrame", "Body"):
+            pf = osim.PhysicalFrame.safeDownCast(fr)
+            T = pf.getTransformInGround(s)
+            out[pf.getAbsolutePathString()] = (np.array([T.p()[i] for i in range(3)]),
+                                                np.array([[T.R().get(i, j) for j in range(3)] for i in range(3)]))
+    mk = {}
+    for mm in m.getMarkerSet():
+        loc = mm.getLocationInGround(s)
+        mk[mm.getName()] = np.array([loc[i] for i in range(3)])
+    return m, s, out, mk
+
+
+def test_scaled_model_matches_opensim(ours, reference, opensim):
+    d, _ = ours
+    mine, ref = d / "subject01_scaledOnly.osim", reference / "subject01_scaledOnly.osim"
+    rng = np.random.default_rng(7)
+    m_ref = opensim.Model(str(ref))
+    names = [c.getName() for c in m_ref.getCoordinateSet()]
+    poses = [None] + [{n: float(rng.uniform(-0.4, 0.4)) for n in names} for _ in range(3)]
+    worst_frame = worst_marker = 0.0
+    for q in poses:
+        ma, sa, fa, ka = _frames_in_ground(opensim, mine, q)
+        mb, sb, fb, kb = _frames_in_ground(opensim, ref, q)
+        assert fa.keys() == fb.keys() and ka.keys() == kb.keys()
+        for k in fb:
+            worst_frame = max(worst_frame, np.abs(fa[k][0] - fb[k][0]).max(), np.abs(fa[k][1] - fb[k][1]).max())
+        for k in kb:
+            worst_marker = max(worst_marker, np.abs(ka[k] - kb[k]).max())
+    assert worst_frame < 1e-6 and worst_marker < 1e-6, (worst_frame, worst_marker)
+    # joint frames, markers, masses, inertias, muscles as properties
+    for a, b in zip(ma.getBodySet(), mb.getBodySet()):
+        assert abs(a.getMass() - b.getMass()) < 1e-6, a.getName()
+        ia, ib = a.getInertia(), b.getInertia()
+        for v in ("getMoments", "getProducts"):
+            x, y = getattr(ia, v)(), getattr(ib, v)()
+            assert max(abs(x[i] - y[i]) for i in range(3)) < 1e-9, a.getName()
+        x, y = a.getMassCenter(), b.getMassCenter()
+        assert max(abs(x[i] - y[i]) for i in range(3)) < 1e-9
+    assert abs(ma.getTotalMass(sa) - 72.6) < 1e-9
+    for a, b in zip(ma.getMuscles(), mb.getMuscles()):
+        assert abs(a.getOptimalFiberLength() - b.getOptimalFiberLength()) < 1e-9, a.getName()
+        assert abs(a.getTendonSlackLength() - b.getTendonSlackLength()) < 1e-9, a.getName()
+        assert abs(a.getLength(sa) - b.getLength(sb)) < 1e-9, a.getName()   # path points incl. moving ones
+
+
+def test_nan_marker_distance_warns_and_uses_the_frames_with_both(tmp_path):
+    """OpenSim's ModelScaler leaves a body at 1 when a marker is NaN in one averaged frame; imukin warns and
+    averages the distance over the frames that have both markers."""
+    from imukin.calibration.scale import run_scale_setup
+    from imukin.io.markers import read_trc, write_trc
+    tab = read_trc(need(GAIT / "subject01_static.trc"))
+    k = tab.names.index("Top.Head")
+    pos = tab.positions_m.copy()
+    cut = np.flatnonzero((tab.time_s > 1.2) & (tab.time_s < 1.3))
+    pos[cut, k] = np.nan
+    full = tab.positions_m
+    import dataclasses
+    write_trc(dataclasses.replace(tab, positions_m=pos), tmp_path / "static_gap.trc")
+    setup = _write_setup(tmp_path, lambda t: t.replace("subject01_static.trc", "static_gap.trc"))
+    with pytest.warns(UserWarning) as w:
+        res = run_scale_setup(setup, write=False)
+    msg = [str(x.message) for x in w if "missing in" in str(x.message)]
+    assert len(msg) == 1 and "'torso'" in msg[0] and "Top.Head" in msg[0]
+    assert f"frames {cut[0] + 1}-{cut[-1] + 1}" in msg[0]
+    # independent: the mean distance over the frames of 1-2 s without the cut ones, over the model distance
+    sel = np.flatnonzero((tab.time_s >= 1.0 - 1e-9) & (tab.time_s <= 2.0 + 1e-9))
+    sel = [i for i in sel if i not in set(cut)]
+    j = tab.names.index("V.Sacral")
+    de = np.linalg.norm(full[sel, k] - full[sel, j], axis=1).mean()
+    torso = next(m for m in res.measurements if m.name == "torso")
+    assert torso.pairs[0][4] == len(sel)
+    assert abs(torso.factor - de / torso.pairs[0][2]) < 1e-12
+    assert abs(res.scales["torso"][0] - torso.factor) < 1e-15 and torso.factor != 1.0
+
+
+def _marker_locations(path: Path) -> dict[str, np.ndarray]:
+    root = ET.parse(path).getroot()
+    return {m.get("name"): np.array([float(v) for v in m.findtext("location").split()]) for m in root.iter("Marker")}
+
+
+def _static_frame(osim, setup_dir: Path):
+    """MarkerPlacer's static pose solved by OpenSim's own InverseKinematicsSolver to accuracy 1e-10 (its
+    MarkerPlacer stops at the assembler's 1e-4), on OpenSim's scaled model; returns (state, model)."""
+    from imukin.io.scale_setup import read_scale_setup
+    setup = read_scale_setup(setup_dir / "setup.xml")
+    model = osim.Model(str(setup_dir / "subject01_scaledOnly.osim"))
+    ws = osim.SetMarkerWeights()
+    for t in setup.placer.tasks:
+        if t.kind == "marker" and t.apply:
+            ws.cloneAndAppend(osim.MarkerWeight(t.name, t.weight))
+    # time range 1-1.01 s: TimeSeriesTable::averageRow holds the one row at 1.0 s, the nearest row at t = 1
+    mref = osim.MarkersReference(str(setup_dir / "subject01_static.trc"), ws)
+    crefs = osim.SimTKArrayCoordinateReference()
+    for t in setup.placer.tasks:
+        if t.kind == "coordinate" and t.apply:
+            c = osim.CoordinateReference(t.name, osim.Constant(0.0))   # default_value and manual 0: both 0 here
+            c.setWeight(t.weight)
+            crefs.push_back(c)
+    s = model.initSystem()
+    s.setTime(1.0)
+    ik = osim.InverseKinematicsSolver(model, mref, crefs, float("inf"))
+    ik.setAccuracy(1e-10)
+    ik.assemble(s)
+    model.realizePosition(s)
+    return s, model
+
+
+def test_placed_markers_match_opensim(ours, reference, opensim):
+    """After MarkerPlacer, every marker in its body within 0.1 mm of OpenSim's: OpenSim's own solver run to
+    convergence on the same static pose, and OpenSim's moveModelMarkersToPose done with OpenSim's calls."""
+    from imukin.calibration.scale import average_markers
+    from imukin.io.markers import read_trc
+    d, res = ours
+    s, model = _static_frame(opensim, reference)
+    q_os = {c.getName(): c.getValue(s) for c in model.getCoordinateSet()}
+    dq = max(abs(q_os[n] - v) for n, v in zip(res.placement.coordinate_names, res.placement.q))
+    print('static pose vs OpenSim IK at 1e-10: max |dq|', dq)
+    assert dq < 1e-6, dq                       # the static pose: the same minimum
+    tab = read_trc(reference / "subject01_static.trc")
+    pose = average_markers(tab, 1.0, 1.01)     # MarkerData::averageFrames: frames at 1.0 and 1.0167 s
+    ground = model.getGround()
+    mine = _marker_locations(d / "subject01_simbody.osim")
+    worst = 0.0
+    for mk in model.getMarkerSet():
+        x = pose[tab.names.index(mk.getName())]
+        loc = ground.findStationLocationInAnotherFrame(s, opensim.Vec3(*x), mk.getParentFrame())
+        worst = max(worst, np.abs(mine[mk.getName()] - np.array([loc[i] for i in range(3)])).max())
+    print('placed markers vs OpenSim: max', worst, 'm')
+    assert worst < 1e-4, worst                  # 0.1 mm (measured: ~1e-7 m)
+    assert set(mine) == {mk.getName() for mk in model.getMarkerSet()}
+    # OpenSim's MarkerPlacer as shipped stops early: its pose has a higher cost than ours
+    ref_q = _mot_values(reference / "subject01_static_output.mot")
+    assert _cost(res, [ref_q[n] for n in res.placement.coordinate_names]) >= _cost(res, res.placement.q) - 1e-15
+    # the relocation itself, at OpenSim's MarkerPlacer pose (its .mot, 8 decimals), lands on its markers
+    from imukin.calibration.scale import relocate_markers
+    from imukin.model import load_osim
+    scaled = load_osim(d / "subject01_scaledOnly.osim")
+    moved, _ = relocate_markers(scaled, np.array([ref_q[n] for n in scaled.coordinate_names]), pose, tab.names)
+    theirs = _marker_locations(reference / "subject01_simbody.osim")
+    worst_r = max(np.abs(m.location_m - theirs[m.name]).max() for m in moved.markers)
+    print('relocation at OpenSim MarkerPlacer pose: max', worst_r, 'm')
+    assert worst_r < 1e-6, worst_r
+    opensim.Model(str(d / "subject01_simbody.osim")).initSystem()   # the placed model loads in OpenSim
+
+
+def _cost(res, q):
+    """Simbody's assembly goal for the static pose: sum w|e|^2 / (2 sum w) + sum w_c (q_c - v_c)^2 / 2."""
+    from imukin.io.markers import read_trc
+    from imukin.model import load_osim
+    setup = res.setup
+    tab = read_trc(setup.placer.marker_file)
+    x = tab.positions_m[np.flatnonzero(np.isclose(tab.time_s, 1.0))[0]]
+    model = load_osim(setup.path.parent / "subject01_scaledOnly.osim")
+    w = {t.name: t.weight for t in setup.placer.tasks if t.kind == "marker" and t.apply}
+    names = [n for n in w if n in tab.names]
+    q = np.asarray(q, float)
+    p = model.marker_positions(q[None], names)[0]
+    e = ((p - x[[tab.names.index(n) for n in names]]) ** 2).sum(axis=1)
+    W = sum(w[n] for n in names)
+    goal = sum(w[n] * v for n, v in zip(names, e)) / (2 * W)
+    for t in setup.placer.tasks:
+        if t.kind == "coordinate" and t.apply:
+            goal += t.weight * (q[model.coord_index(t.name)] - 0.0) ** 2 / 2
+    return goal
+
+
+def test_static_motion_and_marker_files_match_opensim_layout(ours, reference):
+    d, _ = ours
+    assert _mot_labels(d / "subject01_static_output.mot") == _mot_labels(reference / "subject01_static_output.mot")
+    a, b = _marker_locations(d / "subject01_markers_placed.xml"), _marker_locations(d / "subject01_simbody.osim")
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def _mot_labels(path: Path) -> list[str]:
+    lines = path.read_text().splitlines()
+    i = next(k for k, l in enumerate(lines) if l.strip() == "endheader")
+    return lines[i + 1].split("\t")
+
+
+def _mot_values(path: Path) -> dict[str, float]:
+    lines = path.read_text().splitlines()
+    i = next(k for k, l in enumerate(lines) if l.strip() == "endheader")
+    lab, val = lines[i + 1].split("\t"), [float(v) for v in lines[i + 2].split()]
+    return {a.split("/")[-2]: v for a, v in zip(lab, val) if a.endswith("/value")}
