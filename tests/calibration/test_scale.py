@@ -286,3 +286,103 @@ def _mot_values(path: Path) -> dict[str, float]:
     i = next(k for k, l in enumerate(lines) if l.strip() == "endheader")
     lab, val = lines[i + 1].split("\t"), [float(v) for v in lines[i + 2].split()]
     return {a.split("/")[-2]: v for a, v in zip(lab, val) if a.endswith("/value")}
+
+
+# --------------------------------------------------------------------------------------------- bad input
+def _cli(argv, capsys):
+    from imukin.cli.main import main
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _error_line(err: str) -> str:
+    lines = [l for l in err.splitlines() if l.startswith("imukin: error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def _only_inputs(folder: Path) -> None:
+    """Nothing written: the folder holds only the links, the setup and what the test put there."""
+    made = {p.name for p in folder.iterdir()} - set(INPUTS) - {"setup.xml", "static.trc"}
+    assert not made, made
+
+
+@pytest.mark.parametrize("edit, expect", [
+    (lambda t: t.replace('<BodyScale name="femur_l">', '<BodyScale name="femur_ll">'),
+     ["body 'femur_ll'", "closest: femur_l", "measurement 'thigh'"]),
+    (lambda t: t.replace("<segment> tibia_r </segment>", "<segment> tibia_rr </segment>"),
+     ["ScaleSet", "body 'tibia_rr'", "closest: tibia_r"]),
+    (lambda t: t.replace("<markers> R.ASIS L.ASIS </markers>", "<markers> R.ASIS L.ASIZ </markers>"),
+     ["measurement 'pelvis'", "marker 'L.ASIZ'", "closest: L.ASIS"]),
+    (lambda t: t.replace("<time_range>       1.00000000       2.00000000 </time_range>",
+                         "<time_range> 10 20 </time_range>"),
+     ["ModelScaler", "time_range", "10-20 s", "outside the marker data", "0-4.98"]),
+    (lambda t: t.replace("<preserve_mass_distribution>", "<preserve_mass_distributon>")
+               .replace("</preserve_mass_distribution>", "</preserve_mass_distributon>"),
+     ["setup.xml:", "<preserve_mass_distributon>", "did you mean <preserve_mass_distribution>"]),
+    (lambda t: t.replace("<scaling_order> measurements manualScale </scaling_order>",
+                         "<scaling_order> measurements manualscale </scaling_order>"),
+     ["<scaling_order>", "'manualscale'"]),
+])
+def test_bad_setup_is_one_line_exit_2_nothing_written(tmp_path, capsys, edit, expect):
+    setup = _write_setup(tmp_path, edit)
+    rc, out, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 2
+    line = _error_line(err)
+    for e in expect:
+        assert e in line, (e, line)
+    _only_inputs(tmp_path)
+
+
+def test_marker_data_in_the_wrong_unit_is_a_unit_problem(tmp_path, capsys):
+    """mm numbers under 'Units m': every distance ratio is ~1000, an error naming the unit problem."""
+    text = need(GAIT / "subject01_static.trc").read_text()
+    lines = text.splitlines(keepends=True)
+    lines[2] = lines[2].replace("\tmm\t", "\tm\t")
+    assert "\tm\t" in lines[2]
+    setup = _write_setup(tmp_path, lambda t: t.replace("subject01_static.trc", "static.trc"))
+    (tmp_path / "static.trc").write_text("".join(lines))
+    rc, out, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 2
+    line = _error_line(err)
+    assert "unit problem" in line and "mm data read as m" in line and "ratio of" in line, line
+    _only_inputs(tmp_path)
+
+
+def test_existing_outputs_are_not_clobbered_and_json_is_pure(tmp_path, capsys):
+    setup = _write_setup(tmp_path)
+    (tmp_path / "subject01_static_output.mot").write_text("keep me")
+    rc, out, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 2 and "exists already" in _error_line(err) and "subject01_static_output.mot" in err
+    assert (tmp_path / "subject01_static_output.mot").read_text() == "keep me"
+    assert not (tmp_path / "subject01_scaledOnly.osim").exists()
+    rc, out, err = _cli(["opensim", "scale", setup, "-o", tmp_path / "final.osim", "--overwrite", "--json"], capsys)
+    assert rc == 0
+    import json
+    doc = json.loads(out)
+    assert abs(doc["scales"]["pelvis"][0] - 1.0245770378331935) < 1e-12
+    assert doc["placement"]["markers_moved"] == 39
+    assert (tmp_path / "final.osim").exists() and not (tmp_path / "subject01_simbody.osim").exists()
+    assert (tmp_path / "subject01_static_output.mot").read_text() != "keep me"
+
+
+def test_setup_schema_is_opensims(opensim):
+    """The element names imukin accepts are OpenSim 4.6's property names of each class."""
+    from imukin.io.scale_setup import SCALE_TOOL_SCHEMA as S
+
+    def props(obj):
+        return [obj.getPropertyByIndex(i).getName() for i in range(obj.getNumProperties())]
+
+    assert list(S) == props(opensim.ScaleTool())
+    assert list(S["GenericModelMaker"]) == props(opensim.GenericModelMaker())
+    assert list(S["ModelScaler"]) == props(opensim.ModelScaler())
+    assert list(S["MarkerPlacer"]) == props(opensim.MarkerPlacer())
+    m = S["ModelScaler"]["MeasurementSet"]["objects"]["Measurement"]
+    assert list(m) == props(opensim.Measurement())
+    assert list(m["MarkerPairSet"]["objects"]["MarkerPair"]) == props(opensim.MarkerPair())
+    assert list(m["BodyScaleSet"]["objects"]["BodyScale"]) == props(opensim.BodyScale())
+    assert list(S["ModelScaler"]["ScaleSet"]["objects"]["Scale"]) == props(opensim.Scale())
+    t = S["MarkerPlacer"]["IKTaskSet"]["objects"]
+    assert list(t["IKMarkerTask"]) == props(opensim.IKMarkerTask())
+    assert list(t["IKCoordinateTask"]) == props(opensim.IKCoordinateTask())

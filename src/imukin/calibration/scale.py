@@ -158,11 +158,11 @@ def _marker_index(table, name: str, what: str) -> int:
                      f"the file has {len(names)} markers")
 
 
-def _model_marker(model: Model, name: str, what: str, path) -> Marker:
+def _model_marker(model: Model, name: str, what: str, path, line=None) -> Marker:
     if name in model.marker_names:
         return model.marker(name)
     near = closest(name, model.marker_names)
-    raise ModelError(f"{what}: marker '{name}' is not in the model's marker set", path=path,
+    raise ConfigError(f"{what}: marker '{name}' is not in the model's marker set", path=path, line=line,
                      hint=f"closest: {near}" if near else f"the model has {len(model.markers)} markers")
 
 
@@ -202,7 +202,7 @@ def measurement_scale_factors(model: Model, setup: ScaleSetup, table, warn) -> l
         ratios, pairs = [], []
         for n1, n2 in m.pairs:
             for n in (n1, n2):
-                _model_marker(model, n, where, path)
+                _model_marker(model, n, where, path, m.line)
             i1, i2 = _marker_index(table, n1, where), _marker_index(table, n2, where)
             pm = model.marker_positions(q0, [n1, n2])[0]
             dm = float(np.linalg.norm(pm[0] - pm[1]))
@@ -252,7 +252,7 @@ def _ranges(frames: list[int]) -> str:
     return f"frame{'s' if len(frames) > 1 else ''} {shown}"
 
 
-def _check_bodies(names, model: Model, what: str, path, warn) -> list[str]:
+def _check_bodies(names, model: Model, what: str, path, warn, line=None) -> list[str]:
     """Names in the model; a near miss (a typo) is an error, a name unlike any body a warning (ignored, as
     OpenSim ignores it; e.g. gait2392's patella in a gait2354 setup)."""
     frames = ["ground"] + list(model.bodies)
@@ -264,7 +264,7 @@ def _check_bodies(names, model: Model, what: str, path, warn) -> list[str]:
         near = closest(n, frames)
         if near:
             raise ConfigError(f"{what}: body '{n}' is not in model '{model.name}'", path=path,
-                              hint=f"closest: {near}")
+                              line=line(n) if callable(line) else line, hint=f"closest: {near}")
         warn(f"{what}: body '{n}' is not in model '{model.name}' (nothing like it); ignored, as OpenSim does")
     return keep
 
@@ -277,9 +277,10 @@ def compute_scales(model: Model, setup: ScaleSetup, table, warn) -> tuple[dict[s
     for m in sc.measurements:
         if m.apply:
             m.bodies = {b: m.bodies[b] for b in _check_bodies(list(m.bodies), model, f"measurement '{m.name}'",
-                                                                setup.path, warn)}
+                                                                setup.path, warn, m.line)}
     manual = [s for s in sc.manual_scales if s.apply]
-    keep = set(_check_bodies([s.segment for s in manual], model, "ScaleSet", setup.path, warn))
+    at = {s.segment: s.line for s in manual}
+    keep = set(_check_bodies([s.segment for s in manual], model, "ScaleSet", setup.path, warn, at.get))
     for step in sc.scaling_order:
         if step == "measurements":
             if not any(m.apply for m in sc.measurements):

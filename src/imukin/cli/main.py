@@ -156,6 +156,11 @@ def cmd_os_ik(a):
                                                                             "(<report_errors>false)"])
 
 
+def cmd_os_scale(a):
+    from imukin.cli.opensim_scale import run
+    return run(a)
+
+
 def cmd_inspect(a):
     if Path(a.file).suffix.lower() == ".osim":
         from imukin.model import describe_model, load_osim
@@ -317,6 +322,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --solver exact, a .sto longer than N rows is read, solved and written N frames at a time; memory grows with N, not with the trial (default: %(default)s)")
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_os_ik, progress_unit="frames")
+
+    osm = sub.add_parser("opensim", help="OpenSim's marker-based tools (same setup files)")
+    osms = osm.add_subparsers(dest="tool", required=True)
+    c = osms.add_parser("scale", help="ScaleTool setup -> scaled .osim, applied ScaleSet, placed markers")
+    from imukin.cli.opensim_scale import add_arguments as _scale_arguments  # light: argparse only
+    _scale_arguments(c)
+    c.set_defaults(func=cmd_os_scale)
 
     c = sub.add_parser("inspect", help="what a reader finds in a file: sensors, rate, channels, rows, NaNs, gaps; "
                                        "for an .osim model: bodies, coordinates and ranges, IMU frames, couplers")
