@@ -79,6 +79,15 @@ def test_scale_factors_match_shipped_and_opensim(ours, reference):
             assert np.abs(res.scales[b.get("name")] - full).max() < 1e-12, b.get("name")
 
 
+def test_bodies_unlike_any_in_the_model_are_named_and_ignored(ours):
+    """The shipped setup (written for gait2392) scales patella_r/l, which gait2354 lacks: OpenSim ignores them
+    silently, imukin names them (a near miss such as femur_ll is an error: test_bad_setup...)."""
+    _, res = ours
+    for b in ("patella_r", "patella_l"):
+        assert any(f"body '{b}'" in w and "ignored" in w for w in res.caught), res.caught
+        assert any(f"body '{b}'" in w for w in res.warnings)
+
+
 def test_scale_set_applied_layout_matches_opensim(ours, reference):
     d, _ = ours
     a = (d / "subject01_scaleSet_applied.xml").read_text()
@@ -386,3 +395,103 @@ def test_setup_schema_is_opensims(opensim):
     t = S["MarkerPlacer"]["IKTaskSet"]["objects"]
     assert list(t["IKMarkerTask"]) == props(opensim.IKMarkerTask())
     assert list(t["IKCoordinateTask"]) == props(opensim.IKCoordinateTask())
+
+
+# ------------------------------------------------- another model: non-uniform manual scales, wrap cylinders
+MANUAL = {"pelvis": (1.1, 1.1, 1.1), "femur_r": (1.1, 0.9, 1.05), "tibia_l": (0.9, 1.15, 1.0),
+          "torso": (1.2, 1.0, 0.95), "humerus_r": (0.95, 1.1, 1.02), "patella_r": (1.05, 1.05, 1.05)}
+
+
+def _manual_setup(folder: Path, preserve: bool, mass: float) -> Path:
+    from tests.conftest import EXAMPLE
+    folder.mkdir(parents=True, exist_ok=True)
+    model = folder / "Rajagopal_2015.osim"
+    if not model.exists():
+        model.symlink_to(need(EXAMPLE / "Rajagopal_2015.osim"))
+    scales = "".join(f"<Scale><scales>{' '.join(map(str, s))}</scales><segment>{b}</segment><apply>true</apply>"
+                     "</Scale>" for b, s in MANUAL.items())
+    text = f"""<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40600"><ScaleTool name="manual"><mass>{mass}</mass>
+<GenericModelMaker><model_file>Rajagopal_2015.osim</model_file></GenericModelMaker>
+<ModelScaler><apply>true</apply><scaling_order> manualScale</scaling_order>
+<ScaleSet><objects>{scales}</objects><groups/></ScaleSet>
+<preserve_mass_distribution>{'true' if preserve else 'false'}</preserve_mass_distribution>
+<output_model_file>scaled.osim</output_model_file><output_scale_file>applied.xml</output_scale_file>
+</ModelScaler></ScaleTool></OpenSimDocument>
+"""
+    p = folder / "setup.xml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("preserve, mass", [(False, -1.0), (True, 80.0), (False, 65.0)])
+def test_non_uniform_manual_scaling_matches_opensim(tmp_path, opensim, preserve, mass):
+    from imukin.calibration.scale import run_scale_setup
+    ref_dir, my_dir = tmp_path / "opensim", tmp_path / "imukin"
+    assert opensim.ScaleTool(str(_manual_setup(ref_dir, preserve, mass))).run()
+    run_scale_setup(_manual_setup(my_dir, preserve, mass))
+    a = ET.parse(my_dir / "scaled.osim").getroot()
+    b = ET.parse(ref_dir / "scaled.osim").getroot()
+
+    def nums(root, tag, prop):
+        return {(e.get("name"), k): np.array([float(v) for v in (e.findtext(prop) or "").split()])
+                for k, e in enumerate(root.iter(tag))}
+
+    checked = 0
+    for tag, prop, tol in (("Body", "mass", 1e-9), ("Body", "inertia", 1e-9), ("Body", "mass_center", 1e-12),
+                           ("PhysicalOffsetFrame", "translation", 1e-12), ("WrapCylinder", "radius", 1e-12),
+                           ("WrapCylinder", "length", 1e-12), ("WrapCylinder", "translation", 1e-12),
+                           ("Mesh", "scale_factors", 1e-12), ("Marker", "location", 1e-12),
+                           ("PathPoint", "location", 1e-12)):
+        x, y = nums(a, tag, prop), nums(b, tag, prop)
+        assert x.keys() == y.keys(), (tag, prop)
+        for k in y:
+            assert np.abs(x[k] - y[k]).max() <= tol, (tag, prop, k, x[k], y[k])
+            checked += 1
+    assert checked > 200
+    # the kinematics: every frame in ground in random poses, through OpenSim, both models
+    rng = np.random.default_rng(3)
+    ma, mb = opensim.Model(str(my_dir / "scaled.osim")), opensim.Model(str(ref_dir / "scaled.osim"))
+    sa, sb = ma.initSystem(), mb.initSystem()
+    worst = 0.0
+    for _ in range(3):
+        for ca, cb in zip(ma.getCoordinateSet(), mb.getCoordinateSet()):
+            v = float(rng.uniform(-0.3, 0.3))
+            ca.setValue(sa, v, False)
+            cb.setValue(sb, v, False)
+        ma.assemble(sa)
+        mb.assemble(sb)
+        for fa, fb in zip(ma.getBodySet(), mb.getBodySet()):
+            pa, pb = fa.getPositionInGround(sa), fb.getPositionInGround(sb)
+            worst = max(worst, max(abs(pa[i] - pb[i]) for i in range(3)))
+    assert worst < 1e-9, worst
+    if mass > 0:
+        assert abs(ma.getTotalMass(sa) - mass) < 1e-9
+    assert (my_dir / "applied.xml").read_text() == (ref_dir / "applied.xml").read_text()
+
+
+def test_measurement_axes_and_mass_distribution_match_opensim(tmp_path, opensim):
+    """A measurement on some axes only (torso: X Y), manual scales after it, masses scaled with the volume."""
+    from imukin.calibration.scale import run_scale_setup
+
+    def edit(t):
+        t = t.replace("<axes> X Y Z </axes>", "<axes> X Y </axes>", 1)   # the torso's BodyScale
+        t = t.replace("<preserve_mass_distribution> true", "<preserve_mass_distribution> false")
+        return t.replace("<MarkerPlacer name=\"\">\n\t\t\t<!--Whether or not to use the marker placer during "
+                         "scale-->\n\t\t\t<apply> true", "<MarkerPlacer name=\"\">\n\t\t\t<apply> false")
+    ref_dir, my_dir = tmp_path / "opensim", tmp_path / "imukin"
+    setup_ref = _write_setup(ref_dir, edit)
+    assert "<apply> false" in setup_ref.read_text() and "<axes> X Y </axes>" in setup_ref.read_text()
+    opensim.ScaleTool(str(setup_ref)).run()   # False: MarkerPlacer's processModel "fails" when not applied
+    assert (ref_dir / "subject01_scaledOnly.osim").exists()
+    res = run_scale_setup(_write_setup(my_dir, edit))
+    assert res.placement is None and res.scales["torso"][2] == 1.0 != res.scales["torso"][0]
+    name = "subject01_scaleSet_applied.xml"
+    assert (my_dir / name).read_text() == (ref_dir / name).read_text()
+    a = {b.get("name"): b for b in ET.parse(my_dir / "subject01_scaledOnly.osim").getroot().iter("Body")}
+    b = {b.get("name"): b for b in ET.parse(ref_dir / "subject01_scaledOnly.osim").getroot().iter("Body")}
+    for k in b:
+        for prop in ("mass", "inertia", "mass_center"):
+            x = np.array([float(v) for v in a[k].findtext(prop).split()])
+            y = np.array([float(v) for v in b[k].findtext(prop).split()])
+            assert np.abs(x - y).max() < 1e-9, (k, prop, x, y)

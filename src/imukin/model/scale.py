@@ -58,6 +58,11 @@ def _vec(el: ET.Element | None, n: int, where: str) -> np.ndarray:
     return v
 
 
+def _num(x) -> str:
+    """One number as OpenSim writes it (shortest round-trip form)."""
+    return repr(float(x))
+
+
 def _fmt(v) -> str:
     return " ".join(repr(float(x)) for x in np.atleast_1d(v))
 
@@ -163,7 +168,7 @@ def _multiply_function(holder: ET.Element, fn: ET.Element, factor: float, name: 
         if sc is None:
             sc = ET.SubElement(fn, "scale")
             sc.text = "1"
-        sc.text = repr(float(sc.text) * factor)
+        sc.text = _num(float(sc.text) * factor)
         return
     idx = list(holder).index(fn)
     mf = ET.Element("MultiplierFunction", {"name": name} if name else {})
@@ -220,11 +225,11 @@ def _scale_wrap(w: ET.Element, s: np.ndarray) -> None:
         for tag, f in (("radius", (local[0] + local[1]) * 0.5), ("length", local[2])):
             e = w.find(tag)
             if e is not None:
-                e.text = repr(float(e.text) * f)
+                e.text = _num(float(e.text) * f)
     elif w.tag in ("WrapSphere", "WrapSphereObst"):
         e = w.find("radius")
         if e is not None:
-            e.text = repr(float(e.text) * (s.sum() / 3.0))
+            e.text = _num(float(e.text) * (s.sum() / 3.0))
     elif w.tag == "WrapEllipsoid":
         e = w.find("dimensions")
         if e is not None:
@@ -234,7 +239,7 @@ def _scale_wrap(w: ET.Element, s: np.ndarray) -> None:
         for tag in ("inner_radius", "outer_radius"):
             e = w.find(tag)
             if e is not None:
-                e.text = repr(float(e.text) * f)
+                e.text = _num(float(e.text) * f)
     else:
         raise ModelError(f"{where}: scaling a {w.tag} is not supported")
 
@@ -389,7 +394,7 @@ def scale_model_tree(root: ET.Element, scales: dict[str, np.ndarray], *, preserv
         if e is None:
             e = ET.SubElement(c, "scale_factor")
             e.text = "1"
-        e.text = repr(float(e.text) * float(s[0]))
+        e.text = _num(float(e.text) * float(s[0]))
     # masses and inertias
     total = 0.0
     inertial = []
@@ -423,7 +428,7 @@ def scale_model_tree(root: ET.Element, scales: dict[str, np.ndarray], *, preserv
             ratio = _path_length(fr2, gp, f"/forceset/{m.get('name')}") / pre[id(m)]
             for tag in ("optimal_fiber_length", "tendon_slack_length"):
                 e = m.find(tag)
-                e.text = repr(float(e.text) * ratio)
+                e.text = _num(float(e.text) * ratio)
     if wrapped:
         warnings.warn(f"{len(wrapped)} muscles wrap over wrap objects ({', '.join(wrapped[:5])}"
                       f"{', ...' if len(wrapped) > 5 else ''}): their optimal_fiber_length and tendon_slack_length "
