@@ -139,6 +139,7 @@ def test_scaled_model_matches_opensim(ours, reference, opensim):
             worst_frame = max(worst_frame, np.abs(fa[k][0] - fb[k][0]).max(), np.abs(fa[k][1] - fb[k][1]).max())
         for k in kb:
             worst_marker = max(worst_marker, np.abs(ka[k] - kb[k]).max())
+    print("scaled model vs OpenSim in ground: frames", worst_frame, "markers", worst_marker)
     assert worst_frame < 1e-6 and worst_marker < 1e-6, (worst_frame, worst_marker)
     # joint frames, markers, masses, inertias, muscles as properties
     for a, b in zip(ma.getBodySet(), mb.getBodySet()):
