@@ -496,3 +496,24 @@ def test_measurement_axes_and_mass_distribution_match_opensim(tmp_path, opensim)
             x = np.array([float(v) for v in a[k].findtext(prop).split()])
             y = np.array([float(v) for v in b[k].findtext(prop).split()])
             assert np.abs(x - y).max() < 1e-9, (k, prop, x, y)
+
+
+def test_max_marker_movement_warns_per_marker_in_file_units(tmp_path):
+    """max_marker_movement is compared in the marker file's units (mm here), per axis, over the averaged
+    frames (OpenSim's MarkerData::averageFrames); every marker above it is named."""
+    from imukin.calibration.scale import run_scale_setup
+    from imukin.io.markers import read_trc
+
+    def edit(t):
+        t = t.replace("<time_range>       1.00000000       1.01000000 </time_range>", "<time_range> 1 2 </time_range>")
+        return t.replace("<max_marker_movement>      -1.00000000", "<max_marker_movement> 2")
+    setup = _write_setup(tmp_path, edit)
+    with pytest.warns(UserWarning) as w:
+        run_scale_setup(setup, write=False)
+    warned = {re.search(r"marker (\S+) moves", str(x.message)).group(1) for x in w if " moves " in str(x.message)}
+    # independent: the raw file's mm numbers, frames 60..120 (1.0 s to 2.0 s at 60 Hz)
+    tab = read_trc(GAIT / "subject01_static.trc")
+    raw = tab.positions_m[60:121] * 1000.0
+    span = (np.nanmax(raw, axis=0) - np.nanmin(raw, axis=0)).max(axis=1)
+    expect = {n for n, s in zip(tab.names, span) if s > 2.0}
+    assert warned == expect and 0 < len(expect) < len(tab.names), (warned, expect)

@@ -274,10 +274,11 @@ def compute_scales(model: Model, setup: ScaleSetup, table, warn) -> tuple[dict[s
     sc = setup.scaler
     scales = {b: np.ones(3) for b in ["ground"] + list(model.bodies)}
     results: list[MeasurementResult] = []
+    known = {}
     for m in sc.measurements:
         if m.apply:
-            m.bodies = {b: m.bodies[b] for b in _check_bodies(list(m.bodies), model, f"measurement '{m.name}'",
-                                                                setup.path, warn, m.line)}
+            known[m.name] = set(_check_bodies(list(m.bodies), model, f"measurement '{m.name}'", setup.path, warn,
+                                              m.line))
     manual = [s for s in sc.manual_scales if s.apply]
     at = {s.segment: s.line for s in manual}
     keep = set(_check_bodies([s.segment for s in manual], model, "ScaleSet", setup.path, warn, at.get))
@@ -289,6 +290,7 @@ def compute_scales(model: Model, setup: ScaleSetup, table, warn) -> tuple[dict[s
                 raise ConfigError("ModelScaler: <marker_file> is not set but measurements are used", path=setup.path)
             results = measurement_scale_factors(model, setup, table, warn)
             for r in results:
+                r.bodies = {b: ax for b, ax in r.bodies.items() if b in known.get(r.name, ())}
                 for body, axes in r.bodies.items():
                     for ax in axes:
                         scales[body]["XYZ".index(ax)] = r.factor
@@ -392,13 +394,17 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     # relocation target and movement check: MarkerData::averageFrames
     pose = average_markers(table, t0, t1)
     a, b = _frame_range(t, t0, t1)
+    # max_marker_movement is in the marker file's units (OpenSim compares it before converting to metres)
+    from imukin.io.markers import unit_scale
+    units, per_m = unit_scale(getattr(table, "units", "m") or "m")
+    limit_m = pl.max_marker_movement / per_m
     span = np.nanmax(X[a:b + 1], axis=0) - np.nanmin(X[a:b + 1], axis=0) if b >= a else np.zeros((len(names), 3))
     for k, n in enumerate(names):
         if np.isnan(pose[k]).any():
             warn(f"MarkerPlacer: marker {n} is missing in every frame of {t0:g}-{t1:g} s; not used or moved")
-        elif pl.max_marker_movement_m > 0 and np.nanmax(span[k]) > pl.max_marker_movement_m:
-            warn(f"MarkerPlacer: marker {n} moves {np.nanmax(span[k]) * 1000:.1f} mm in {t0:g}-{t1:g} s "
-                 f"(max_marker_movement {pl.max_marker_movement_m * 1000:.1f} mm)")
+        elif limit_m > 0 and np.nanmax(span[k]) > limit_m:
+            warn(f"MarkerPlacer: marker {n} moves {np.nanmax(span[k]) * per_m:.4g} {units} in {t0:g}-{t1:g} s "
+                 f"(max_marker_movement {pl.max_marker_movement:g} {units})")
     # OpenSim deletes the model's markers the static trial does not have
     dropped = [m.name for m in model.markers if m.name not in names]
     if dropped:

@@ -103,7 +103,7 @@ class MarkerPlacerSetup:
     output_motion_file: Path | None
     output_model_file: Path | None
     output_marker_file: Path | None
-    max_marker_movement_m: float   # negative: no limit (OpenSim's -1)
+    max_marker_movement: float   # in the marker file's units, as OpenSim compares it; negative: no limit
 
 
 @dataclass
