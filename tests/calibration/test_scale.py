@@ -517,3 +517,15 @@ def test_max_marker_movement_warns_per_marker_in_file_units(tmp_path):
     span = (np.nanmax(raw, axis=0) - np.nanmin(raw, axis=0)).max(axis=1)
     expect = {n for n, s in zip(tab.names, span) if s > 2.0}
     assert warned == expect and 0 < len(expect) < len(tab.names), (warned, expect)
+
+
+def test_time_range_past_the_data_warns_and_uses_the_frames_inside(tmp_path):
+    from imukin.calibration.scale import run_scale_setup
+    from imukin.io.markers import read_trc
+    setup = _write_setup(tmp_path, lambda t: t.replace(
+        "<time_range>       1.00000000       2.00000000 </time_range>", "<time_range> 4 10 </time_range>"))
+    with pytest.warns(UserWarning, match=r"ModelScaler: <time_range> 4-10 s reaches past the marker data"):
+        res = run_scale_setup(setup, write=False)
+    t = read_trc(GAIT / "subject01_static.trc").time_s
+    frames = len(t) - np.flatnonzero(t <= 4.0)[-1]
+    assert all(p[4] == frames for m in res.measurements for p in m.pairs), frames

@@ -137,7 +137,7 @@ def _frame_range(time_s: np.ndarray, t0: float, t1: float) -> tuple[int, int]:
     return start, end
 
 
-def _check_range(table, tr, what: str, path) -> tuple[float, float]:
+def _check_range(table, tr, what: str, path, warn=None) -> tuple[float, float]:
     if tr is None:
         raise ConfigError(f"{what}: <time_range> is not set", path=path, hint="give the static trial's time range")
     t = np.asarray(table.time_s, float)
@@ -145,6 +145,9 @@ def _check_range(table, tr, what: str, path) -> tuple[float, float]:
         raise InputError(f"{what}: <time_range> {tr[0]:g}-{tr[1]:g} s lies outside the marker data "
                          f"({t[0]:g}-{t[-1]:g} s)", path=getattr(table, "source", None) or path,
                          hint="set a time range inside the trial")
+    if warn is not None and (tr[0] < t[0] or tr[1] > t[-1]):
+        warn(f"{what}: <time_range> {tr[0]:g}-{tr[1]:g} s reaches past the marker data ({t[0]:g}-{t[-1]:g} s): "
+             "averaged over the frames inside it (as OpenSim)")
     return tr
 
 
@@ -186,7 +189,7 @@ def measurement_scale_factors(model: Model, setup: ScaleSetup, table, warn) -> l
     (experimental distance averaged over the frames of time_range) / (model distance in the default pose)."""
     sc = setup.scaler
     path = setup.path
-    tr = _check_range(table, sc.time_range_s, "ModelScaler", path)
+    tr = _check_range(table, sc.time_range_s, "ModelScaler", path, warn)
     a, b = _frame_range(np.asarray(table.time_s, float), *tr)
     X = np.asarray(table.positions_m, float)[a:b + 1]
     times = np.asarray(table.time_s, float)[a:b + 1]
