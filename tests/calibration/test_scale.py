@@ -529,3 +529,30 @@ def test_time_range_past_the_data_warns_and_uses_the_frames_inside(tmp_path):
     t = read_trc(GAIT / "subject01_static.trc").time_s
     frames = len(t) - np.flatnonzero(t <= 4.0)[-1]
     assert all(p[4] == frames for m in res.measurements for p in m.pairs), frames
+
+
+def test_coordinate_task_from_file_equals_the_same_manual_value(tmp_path):
+    """A from_file task reads the coordinate file (degrees -> radians) at the static pose's time: a constant
+    column of 5 deg gives the pose a manual_value of 5 deg in radians gives."""
+    from imukin.calibration.scale import run_scale_setup
+    task = ('<IKCoordinateTask name="lumbar_extension">', "<value_type> manual_value </value_type>")
+
+    def manual(t):
+        i = t.index(task[0])
+        j = t.index("<value>", i)
+        k = t.index("</value>", j)
+        return t[:j] + f"<value> {float(np.deg2rad(5.0))!r} " + t[k:]
+
+    def from_file(t):
+        i = t.index(task[0])
+        j = t.index(task[1], i)
+        t = t[:j] + "<value_type> from_file </value_type>" + t[j + len(task[1]):]
+        return t.replace("<coordinate_file> </coordinate_file>", "<coordinate_file> coords.mot </coordinate_file>")
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "coords.mot").write_text("coords\nversion=1\nnRows=3\nnColumns=2\ninDegrees=yes\nendheader\n"
+                                               "time\tlumbar_extension\n0\t5\n1\t5\n2\t5\n")
+    ra = run_scale_setup(_write_setup(tmp_path / "a", manual), write=False)
+    rb = run_scale_setup(_write_setup(tmp_path / "b", from_file), write=False)
+    k = ra.placement.coordinate_names.index("lumbar_extension")
+    assert abs(ra.placement.q[k]) > 0.01   # the task pulls it off 0
+    assert np.abs(ra.placement.q - rb.placement.q).max() < 1e-9

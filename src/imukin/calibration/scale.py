@@ -435,10 +435,9 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
                                   line=task.line, hint=f"closest: {near}" if near else None)
             k = model.coord_index(task.name)
             if task.value_type == "from_file":
-                raise ConfigError(f"IKTaskSet: coordinate '{task.name}' takes its value from_file "
-                                  "(<coordinate_file>), which imukin's scale does not read yet", path=setup.path,
-                                  line=task.line, hint="use default_value or manual_value")
-            v = model.coordinates[k].default if task.value_type == "default_value" else task.value
+                v = _coordinate_from_file(model, setup, task, t0)
+            else:
+                v = model.coordinates[k].default if task.value_type == "default_value" else task.value
             ctasks[task.name] = (task.weight, v)
     if not any(pl_t.kind == "marker" and pl_t.apply for pl_t in pl.tasks):
         weights = {n: 1.0 for n in names if n in model.marker_names}
@@ -453,6 +452,37 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     return placed, PlacementResult(
         t0, q, model.coordinate_names, moved, float(np.sqrt(np.mean(err ** 2))) if len(err) else 0.0,
         float(err.max()) if len(err) else 0.0, used[worst] if used else "", getattr(solver, "name", "MarkerIK"))
+
+
+def _coordinate_from_file(model: Model, setup: ScaleSetup, task, t0: float) -> float:
+    """A ``from_file`` coordinate task's value at t0 [rad or m]: MarkerPlacer's ``coordinate_file`` (.mot,
+    rotational coordinates converted from degrees when ``inDegrees=yes``), spline-interpolated as OpenSim's
+    GCVSplineSet (degree 5, no smoothing)."""
+    path = setup.placer.coordinate_file
+    if path is None:
+        raise ConfigError(f"IKTaskSet: coordinate '{task.name}' takes its value from_file, but <coordinate_file> "
+                          "is not set", path=setup.path, line=task.line)
+    from imukin.io import read_mot
+    if not Path(path).is_file():
+        raise InputError("coordinate file not found", path=path)
+    tab = read_mot(path)
+    labels = {lab.split("/")[-2] if lab.endswith("/value") else lab: i for i, lab in enumerate(tab.labels)}
+    if task.name not in labels:
+        near = closest(task.name, list(labels))
+        raise InputError(f"IKTaskSet: coordinate '{task.name}' (from_file) is not a column of the coordinate file",
+                         path=path, hint=f"closest: {near}" if near else None)
+    v = np.asarray(tab.values[:, labels[task.name]], float)
+    c = model.coordinates[model.coord_index(task.name)]
+    if tab.in_degrees and c.opensim_motion_type == "rotational":
+        v = np.deg2rad(v)
+    t = np.asarray(tab.time_s, float)
+    if not (t[0] - 1e-9 <= t0 <= t[-1] + 1e-9):
+        raise InputError(f"the coordinate file covers {t[0]:g}-{t[-1]:g} s, not the static pose's {t0:g} s", path=path)
+    if t.size < 2:
+        return float(v[0])
+    from scipy.interpolate import make_interp_spline
+    k = min(5, t.size - 1)
+    return float(make_interp_spline(t, v, k=k - 1 if k % 2 == 0 else k)(t0))   # odd degree, interpolating
 
 
 def relocate_markers(model: Model, q: np.ndarray, pose_m: np.ndarray, names: list[str]) -> tuple[Model, dict[str, float]]:
