@@ -359,16 +359,27 @@ class _StandInMarkerIK:
             q[free] = z
             return model.complete(q)
 
+        def res_many(Z):   # residuals of many points at once (FK is vectorised over rows)
+            Q = q0[None, :].repeat(len(Z), axis=0)
+            Q[:, free] = Z
+            Q = model.complete(Q)
+            p = model.marker_positions(Q, mnames)
+            r = ((p - target[None]) * sw[None]).reshape(len(Z), -1)
+            rc = np.stack([s * (Q[:, i] - v) for i, s, v in cidx], axis=1) if cidx else np.zeros((len(Z), 0))
+            return np.concatenate([r, rc], axis=1)
+
         def res(z):
-            q = full(z)
-            p = model.marker_positions(q[None, :], mnames)[0]
-            r = ((p - target) * sw).ravel()
-            rc = np.array([s * (q[i] - v) for i, s, v in cidx])
-            return np.concatenate([r, rc])
+            return res_many(z[None])[0]
+
+        def jac(z):   # central differences, all 2n points in one call
+            h = 1e-6
+            E = np.eye(len(z)) * h
+            R = res_many(np.concatenate([z[None] + E, z[None] - E]))
+            return ((R[:len(z)] - R[len(z):]) / (2 * h)).T
 
         z0 = np.clip(q0[free], lo, hi)
-        sol = least_squares(res, z0, bounds=(lo, hi), method="trf", x_scale="jac", xtol=1e-15, ftol=1e-15,
-                            gtol=1e-15, max_nfev=2000, diff_step=1e-7)
+        sol = least_squares(res, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", xtol=1e-15,
+                            ftol=1e-15, gtol=1e-15, max_nfev=2000)
         return full(sol.x)
 
     def solve(self, time_s, positions_m, marker_names):

@@ -130,6 +130,7 @@ class _Frames:
         self.p = _Parser(Path(source or "model.osim"), root)
         self.model = self.p.parse()
         self.by_el = {id(f["el"]): fp for fp, f in self.p.frames.items() if "el" in f}
+        self.poses = None
 
     def base(self, fpath: str) -> str:
         seen = set()
@@ -286,8 +287,11 @@ def _path_length(frames: _Frames, path_el: ET.Element, owner: str) -> float:
                     loc[k] = float(f(np.array(q[0, model.coord_index(cref.rsplit('/', 1)[-1])] if cref else 0.0)))
         else:
             loc = _vec(pp.find("location"), 3, f"{pp.get('name')}/location")
-        R, p = model.forward_kinematics(q, [fpath])
-        pts.append(p[0, 0] + R[0, 0] @ loc)
+        if frames.poses is None:   # every frame in the default pose, once
+            R, P = model.forward_kinematics(q)
+            frames.poses = {n.path: (R[0, i], P[0, i]) for i, n in enumerate(model.nodes)}
+        Rf, pf = frames.poses[model.nodes[model.frame_index(fpath)].path]
+        pts.append(pf + Rf @ loc)
     return float(sum(np.linalg.norm(b - a) for a, b in zip(pts, pts[1:])))
 
 
