@@ -556,3 +556,51 @@ def test_coordinate_task_from_file_equals_the_same_manual_value(tmp_path):
     k = ra.placement.coordinate_names.index("lumbar_extension")
     assert abs(ra.placement.q[k]) > 0.01   # the task pulls it off 0
     assert np.abs(ra.placement.q - rb.placement.q).max() < 1e-9
+
+
+def test_missing_files_and_a_marker_absent_from_the_whole_trial(tmp_path, capsys):
+    # model file missing
+    setup = _write_setup(tmp_path / "a", lambda t: t.replace("gait2354_simbody.osim", "nothere.osim"))
+    rc, _, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 2 and "nothere.osim" in _error_line(err) and "not found" in err
+    # marker file missing
+    setup = _write_setup(tmp_path / "b", lambda t: t.replace("subject01_static.trc", "nothere.trc"))
+    rc, _, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 2 and "nothere.trc" in _error_line(err) and "not found" in err
+    # a measured marker that is NaN in every frame of the range
+    from imukin.io.markers import read_trc, write_trc
+    import dataclasses
+    tab = read_trc(need(GAIT / "subject01_static.trc"))
+    pos = tab.positions_m.copy()
+    pos[:, tab.names.index("R.Heel")] = np.nan
+    (tmp_path / "c").mkdir()
+    write_trc(dataclasses.replace(tab, positions_m=pos), tmp_path / "c" / "static.trc")
+    setup = _write_setup(tmp_path / "c", lambda t: t.replace("subject01_static.trc", "static.trc"))
+    rc, _, err = _cli(["opensim", "scale", setup], capsys)
+    line = _error_line(err)
+    assert rc == 2 and "measurement 'foot'" in line and "R.Heel" in line and "never both present" in line, line
+    _only_inputs(tmp_path / "c")
+
+
+def test_fixed_markers_stay_and_unfixed_ones_land_on_the_data(tmp_path):
+    """fixed=true markers keep their scaled location; every other one sits on its averaged data position."""
+    from imukin.calibration.scale import average_markers, run_scale_setup
+    from imukin.io.markers import read_trc
+    from imukin.model import load_osim
+    ms = need(GAIT / "gait2354_Scale_MarkerSet.xml").read_text()
+    i = ms.index('<Marker name="R.ASIS">')
+    j = ms.index("<fixed>", i)
+    k = ms.index("</fixed>", j)
+    (tmp_path / "ms.xml").write_text(ms[:j] + "<fixed> true " + ms[k:])
+    setup = _write_setup(tmp_path, lambda t: t.replace("gait2354_Scale_MarkerSet.xml", "ms.xml"))
+    res = run_scale_setup(setup)
+    scaled = load_osim(tmp_path / "subject01_scaledOnly.osim")
+    placed = load_osim(tmp_path / "subject01_simbody.osim")
+    assert np.array_equal(placed.marker("R.ASIS").location_m, scaled.marker("R.ASIS").location_m)
+    assert "R.ASIS" not in res.placement.moved_m and len(res.placement.moved_m) == len(placed.markers) - 1
+    tab = read_trc(GAIT / "subject01_static.trc")
+    pose = average_markers(tab, 1.0, 1.01)
+    q = res.placement.q[None, :]
+    names = [m.name for m in placed.markers if m.name != "R.ASIS"]
+    x = placed.marker_positions(q, names)[0]
+    assert np.abs(x - pose[[tab.names.index(n) for n in names]]).max() < 1e-12
