@@ -404,7 +404,9 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     X = np.asarray(table.positions_m, float)
     # IK target: TimeSeriesTable::averageRow (the rows with t0 <= t <= t1)
     rows = (t >= t0) & (t <= t1)
-    ik_target = np.nanmean(X[rows], axis=0) if rows.any() else X[_frame_range(t, t0, t1)[0]]
+    with warnings.catch_warnings():   # an all-NaN marker stays NaN (named below), without numpy's warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ik_target = np.nanmean(X[rows], axis=0) if rows.any() else X[_frame_range(t, t0, t1)[0]]
     # relocation target and movement check: MarkerData::averageFrames
     pose = average_markers(table, t0, t1)
     a, b = _frame_range(t, t0, t1)
@@ -412,7 +414,9 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     from imukin.io.markers import unit_scale
     units, per_m = unit_scale(getattr(table, "units", "m") or "m")
     limit_m = pl.max_marker_movement / per_m
-    span = np.nanmax(X[a:b + 1], axis=0) - np.nanmin(X[a:b + 1], axis=0) if b >= a else np.zeros((len(names), 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        span = np.nanmax(X[a:b + 1], axis=0) - np.nanmin(X[a:b + 1], axis=0)
     for k, n in enumerate(names):
         if np.isnan(pose[k]).any():
             warn(f"MarkerPlacer: marker {n} is missing in every frame of {t0:g}-{t1:g} s; not used or moved")
