@@ -98,15 +98,22 @@ class ScaleRunResult:
 
     def summary(self) -> str:
         lines = [f"scaled {self.setup.name or 'model'} ({self.setup.path.name})"]
+        for m in self.measurements:
+            frames = min((p[4] for p in m.pairs), default=0)
+            lines.append(f"  measurement {m.name}: {m.factor:.6f} from {len(m.pairs)} marker pair"
+                         f"{'s' if len(m.pairs) != 1 else ''} ({frames} frames) -> {', '.join(m.bodies) or 'no body'}")
+        lines.append("  scale factors (X Y Z):")
         for b in self.body_names:
             s = self.scales.get(b, np.ones(3))
-            lines.append(f"  {b:<16s} " + " ".join(f"{v:.6f}" for v in s))
+            lines.append(f"    {b:<16s} " + " ".join(f"{v:.6f}" for v in s))
         p = self.placement
         if p is not None:
             mx = max(p.moved_m.items(), key=lambda kv: kv[1], default=("-", 0.0))
             lines.append(f"markers placed: {len(p.moved_m)} moved, max movement {mx[1] * 1000:.1f} mm ({mx[0]}); "
                          f"static-pose IK RMS {p.rms_error_m * 1000:.2f} mm, max {p.max_error_m * 1000:.2f} mm "
                          f"({p.worst_marker})")
+        if self.warnings:
+            lines.append(f"{len(self.warnings)} warning{'s' if len(self.warnings) > 1 else ''} (above)")
         for w in self.written:
             lines.append(f"wrote {w}")
         return "\n".join(lines)
