@@ -604,3 +604,23 @@ def test_fixed_markers_stay_and_unfixed_ones_land_on_the_data(tmp_path):
     names = [m.name for m in placed.markers if m.name != "R.ASIS"]
     x = placed.marker_positions(q, names)[0]
     assert np.abs(x - pose[[tab.names.index(n) for n in names]]).max() < 1e-12
+
+
+def test_wrapping_path_forces_are_named_not_silently_scaled():
+    """A path that wraps (non-empty PathWrapSet) cannot be measured here: its force keeps its lengths, and a
+    warning names it (OpenSim would scale by the wrapped length); the other muscles are scaled."""
+    from imukin.model import load_osim
+    from imukin.model.scale import scale_model_tree
+    root = load_osim(need(GAIT / "gait2354_simbody.osim")).tree
+    m = next(f for f in root.iter("Thelen2003Muscle") if f.get("name") == "glut_max1_r")
+    objs = m.find("GeometryPath/PathWrapSet/objects")
+    pw = ET.SubElement(objs, "PathWrap", name="pw")
+    ET.SubElement(pw, "wrap_object").text = "somecylinder"
+    s = {b: np.full(3, 1.1) for b in ("pelvis", "femur_r")}
+    with pytest.warns(UserWarning, match=r"1 path forces wrap over wrap objects \(glut_max1_r\)"):
+        out = scale_model_tree(root, s, preserve_mass_distribution=True)
+    get = {f.get("name"): float(f.findtext("optimal_fiber_length")) for f in out.iter("Thelen2003Muscle")}
+    before = {f.get("name"): float(f.findtext("optimal_fiber_length")) for f in root.iter("Thelen2003Muscle")}
+    assert get["glut_max1_r"] == before["glut_max1_r"]
+    assert get["glut_max2_r"] != before["glut_max2_r"]   # pelvis -> femur_r: scaled by 1.1 exactly
+    assert abs(get["glut_max2_r"] / before["glut_max2_r"] - 1.1) < 1e-12

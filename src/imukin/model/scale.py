@@ -17,7 +17,8 @@ and returns a new XML tree; nothing is written. Each component is scaled by the 
 - Masses and inertias: ``Body::scaleInertialProperties`` (uniform factors: inertia * s^2 [* s^3 with the
   mass]; otherwise OpenSim's cylinder approximation), then all masses and inertias by
   ``subject_mass / total mass`` (``Model::scale(..., preserveMassDist, finalMass)``).
-- Muscles (``optimal_fiber_length``, ``tendon_slack_length``): by the ratio of the muscle's path length
+- Path forces (muscles: ``optimal_fiber_length``, ``tendon_slack_length``; ligaments and path springs: their
+  resting or slack length; :data:`PATH_LENGTH_PROPERTIES`): by the ratio of the path length
   after and before scaling in the default pose (``ActivationFiberLengthMuscle::extendPostScale``). Paths
   with wrap objects are not computed here: those muscles are left unscaled and named in a warning.
 """
@@ -251,15 +252,26 @@ def _path_points(path_el: ET.Element) -> list[ET.Element]:
     return [c for c in (objs if objs is not None else []) if isinstance(c.tag, str)]
 
 
+_MUSCLE_LENGTHS = ("optimal_fiber_length", "tendon_slack_length")
+#: The path forces whose lengths OpenSim 4.6 scales by path length after / before (their ``extendPostScale``);
+#: RigidTendonMuscle and McKibbenActuator have none.
+PATH_LENGTH_PROPERTIES: dict[str, tuple[str, ...]] = {
+    **{m: _MUSCLE_LENGTHS for m in ("Thelen2003Muscle", "Millard2012EquilibriumMuscle", "Millard2012AccelerationMuscle",
+                                    "DeGrooteFregly2016Muscle", "MeyerFregly2016Muscle", "Schutte1993Muscle_Deprecated",
+                                    "Delp1990Muscle_Deprecated", "ContDerivMuscle_Deprecated")},
+    "Ligament": ("resting_length",), "PathSpring": ("resting_length",), "Blankevoort1991Ligament": ("slack_length",),
+}
+
+
 def _muscle_paths(root: ET.Element) -> list[tuple[ET.Element, ET.Element]]:
-    """(muscle, GeometryPath) of every force with optimal_fiber_length and tendon_slack_length."""
+    """(force, GeometryPath) of every force whose lengths follow its path (:data:`PATH_LENGTH_PROPERTIES`)."""
     out = []
     fs = root.find("Model/ForceSet/objects")
     for f in (fs if fs is not None else []):
-        if not isinstance(f.tag, str):
+        if not isinstance(f.tag, str) or f.tag not in PATH_LENGTH_PROPERTIES:
             continue
         gp = f.find("GeometryPath")
-        if gp is not None and f.find("optimal_fiber_length") is not None and f.find("tendon_slack_length") is not None:
+        if gp is not None:
             out.append((f, gp))
     return out
 
@@ -430,13 +442,14 @@ def scale_model_tree(root: ET.Element, scales: dict[str, np.ndarray], *, preserv
             if id(m) not in pre or pre[id(m)] <= 0:
                 continue
             ratio = _path_length(fr2, gp, f"/forceset/{m.get('name')}") / pre[id(m)]
-            for tag in ("optimal_fiber_length", "tendon_slack_length"):
+            for tag in PATH_LENGTH_PROPERTIES[m.tag]:
                 e = m.find(tag)
-                e.text = _num(float(e.text) * ratio)
+                if e is not None:   # absent: OpenSim's default, which it would scale (not representable here)
+                    e.text = _num(float(e.text) * ratio)
     if wrapped:
-        warnings.warn(f"{len(wrapped)} muscles wrap over wrap objects ({', '.join(wrapped[:5])}"
-                      f"{', ...' if len(wrapped) > 5 else ''}): their optimal_fiber_length and tendon_slack_length "
-                      "are left unscaled (OpenSim scales them by the wrapped path length)", stacklevel=2)
+        warnings.warn(f"{len(wrapped)} path forces wrap over wrap objects ({', '.join(wrapped[:5])}"
+                      f"{', ...' if len(wrapped) > 5 else ''}): their fibre, tendon slack or resting lengths are left "
+                      "unscaled (OpenSim scales them by the wrapped path length)", stacklevel=2)
     if name:
         mel.set("name", name)
     return out
