@@ -38,6 +38,30 @@ def fn_eval(f, u, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig):
 
 
 @njit(cache=True)
+def fn_eval2(f, u, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig):
+    """f(u), f'(u), f''(u) of function f."""
+    b0 = fn_bp0[f]
+    lo = 0
+    hi = fn_nbp[f]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if fn_bp[b0 + mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    row = fn_row0[f] + lo
+    du = u - fn_orig[row]
+    v = 0.0
+    d = 0.0
+    dd = 0.0
+    for k in range(fn_coefs.shape[1] - 1, -1, -1):
+        dd = dd * du + 2.0 * d
+        d = d * du + v
+        v = v * du + fn_coefs[row, k]
+    return v, d, dd
+
+
+@njit(cache=True)
 def _axis_rot(ax, ang, out):
     x, y, z = ax[0], ax[1], ax[2]
     c = np.cos(ang)
@@ -271,6 +295,40 @@ def _chol_solve(A, b, x):
 
 
 @njit(cache=True)
+def lm_step(x, lb, ub, g, H, D, lam, hold, A, rhs, dx, xn, act):
+    """One bounded Levenberg-Marquardt step, shared by orientation and marker IK.
+
+    Solves (H + lam D) dx = -g (D: the damping's scale, diag of the Gauss-Newton matrix) over the free set: coordinates in ``hold`` and those at a bound
+    with the gradient pushing outwards (the active set) stay put; xn = clip(x + dx, lb, ub).
+    Raises the damping until the system is positive definite. Returns (lam, step = max |xn - x|),
+    step = -1 when the damping ran away (no descent direction).
+    """
+    nf = x.shape[0]
+    for k in range(nf):
+        act[k] = hold[k] or (x[k] <= lb[k] and g[k] > 0.0) or (x[k] >= ub[k] and g[k] < 0.0)
+    while True:
+        for k in range(nf):
+            for l in range(nf):
+                if act[k] or act[l]:
+                    A[k, l] = 1.0 if k == l else 0.0
+                else:
+                    A[k, l] = H[k, l]
+            if not act[k]:
+                A[k, k] += lam * D[k] + 1e-14
+            rhs[k] = 0.0 if act[k] else -g[k]
+        if _chol_solve(A, rhs, dx):
+            break
+        lam = max(lam * 10.0, 1e-10)
+        if lam > 1e12:
+            return lam, -1.0
+    step = 0.0
+    for k in range(nf):
+        xn[k] = min(max(x[k] + dx[k], lb[k]), ub[k])
+        step = max(step, abs(xn[k] - x[k]))
+    return lam, step
+
+
+@njit(cache=True)
 def solve_frame(q, free, lb, ub, Rm, valid, w, sens_node, sens_ops, active, node_parent, node_op0, node_op1,
                 op_kind, op_axis, op_R, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig,
                 cp_dep, cp_ind, cp_fn, cp_scale, max_iter, tol, ang_out):
@@ -302,31 +360,17 @@ def solve_frame(q, free, lb, ub, Rm, valid, w, sens_node, sens_ops, active, node
     dx = np.empty(nf)
     xn = np.empty(nf)
     act = np.zeros(nf, dtype=np.bool_)
+    hold = np.zeros(nf, dtype=np.bool_)
+    D = np.empty(nf)
     it = 0
     while it < max_iter:
         it += 1
         for k in range(nf):
-            act[k] = (x[k] <= lb[k] and g[k] > 0.0) or (x[k] >= ub[k] and g[k] < 0.0)
-        ok = False
-        while not ok:
-            for k in range(nf):
-                for l in range(nf):
-                    if act[k] or act[l]:
-                        A[k, l] = 1.0 if k == l else 0.0
-                    else:
-                        A[k, l] = H[k, l]
-                if not act[k]:
-                    A[k, k] += lam * H[k, k] + 1e-14
-                rhs[k] = 0.0 if act[k] else -g[k]
-            ok = _chol_solve(A, rhs, dx)
-            if not ok:
-                lam = max(lam * 10.0, 1e-10)
-                if lam > 1e12:
-                    return cost, it
-        step = 0.0
+            D[k] = H[k, k]
+        lam, step = lm_step(x, lb, ub, g, H, D, lam, hold, A, rhs, dx, xn, act)
+        if step < 0.0:
+            return cost, it
         for k in range(nf):
-            xn[k] = min(max(x[k] + dx[k], lb[k]), ub[k])
-            step = max(step, abs(xn[k] - x[k]))
             q[free[k]] = xn[k]
         cn, _ = _evaluate(q, free, Rm, valid, w, sens_node, sens_ops, active, node_parent, node_op0, node_op1,
                           op_kind, op_axis, op_R, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs,
