@@ -64,7 +64,6 @@ class PlacementResult:
     rms_error_m: float
     max_error_m: float
     worst_marker: str
-    solver: str
 
 
 @dataclass
@@ -90,8 +89,7 @@ class ScaleRunResult:
             "placement": None if p is None else {
                 "time_s": p.time_s, "markers_moved": len(p.moved_m),
                 "max_movement_m": max(p.moved_m.values(), default=0.0),
-                "ik_rms_error_m": p.rms_error_m, "ik_max_error_m": p.max_error_m, "worst_marker": p.worst_marker,
-                "solver": p.solver},
+                "ik_rms_error_m": p.rms_error_m, "ik_max_error_m": p.max_error_m, "worst_marker": p.worst_marker},
             "written": [str(w) for w in self.written],
             "warnings": list(self.warnings),
         }
@@ -333,70 +331,15 @@ def model_with_markers_tree(root: ET.Element, markers: list[Marker]) -> ET.Eleme
 
 
 # ------------------------------------------------------------------------------------------ marker placer
-class _StandInMarkerIK:
-    """STAND-IN until ``imukin.ik.markers.MarkerIK`` lands: scipy least squares of OpenSim's marker IK cost,
-    Simbody's ``Markers`` goal plus its ``QValue`` goals (the marker term is normalised by the total weight):
-    sum_i w_i |x_i(q) - x_i|^2 / (2 sum_i w_i) + sum_j w_j (q_j - q_ref,j)^2 / 2, locked coordinates fixed, couplers applied,
-    clamped coordinates bounded, started from the default pose (as MarkerPlacer's ``assemble``)."""
-
-    name = "scipy least_squares (stand-in)"
-
-    def __init__(self, model: Model, marker_weights: dict[str, float], coordinate_tasks: dict[str, tuple[float, float]]):
-        self.model = model
-        self.w = marker_weights
-        self.ct = coordinate_tasks
-
-    def solve_frame(self, x: np.ndarray, names: list[str]) -> np.ndarray:
-        from scipy.optimize import least_squares
-        model = self.model
-        q0 = model.default_q
-        dep = model.dependent
-        free = [i for i, c in enumerate(model.coordinates) if not c.locked and not dep[i]]
-        lo = np.array([model.coordinates[i].range[0] if model.coordinates[i].clamped else -np.inf for i in free])
-        hi = np.array([model.coordinates[i].range[1] if model.coordinates[i].clamped else np.inf for i in free])
-        use = [k for k, n in enumerate(names) if n in self.w and self.w[n] > 0 and np.isfinite(x[k]).all()]
-        mnames = [names[k] for k in use]
-        target = x[use]
-        wm = np.array([self.w[n] for n in mnames])
-        sw = np.sqrt(wm / wm.sum())[:, None]
-        cidx = [(model.coord_index(n), math.sqrt(w), v) for n, (w, v) in self.ct.items() if w > 0]
-
-        def full(z):
-            q = q0.copy()
-            q[free] = z
-            return model.complete(q)
-
-        def res_many(Z):   # residuals of many points at once (FK is vectorised over rows)
-            Q = q0[None, :].repeat(len(Z), axis=0)
-            Q[:, free] = Z
-            Q = model.complete(Q)
-            p = model.marker_positions(Q, mnames)
-            r = ((p - target[None]) * sw[None]).reshape(len(Z), -1)
-            rc = np.stack([s * (Q[:, i] - v) for i, s, v in cidx], axis=1) if cidx else np.zeros((len(Z), 0))
-            return np.concatenate([r, rc], axis=1)
-
-        def res(z):
-            return res_many(z[None])[0]
-
-        def jac(z):   # central differences, all 2n points in one call
-            h = 1e-6
-            E = np.eye(len(z)) * h
-            R = res_many(np.concatenate([z[None] + E, z[None] - E]))
-            return ((R[:len(z)] - R[len(z):]) / (2 * h)).T
-
-        z0 = np.clip(q0[free], lo, hi)
-        sol = least_squares(res, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", xtol=1e-15,
-                            ftol=1e-15, gtol=1e-15, max_nfev=2000)
-        return full(sol.x)
-
-    def solve(self, time_s, positions_m, marker_names):
-        return np.stack([self.solve_frame(np.asarray(positions_m[k], float), list(marker_names))
-                         for k in range(len(time_s))])
-
-
-def _ik_solver(model, weights, ctasks):
-    # switch to imukin.ik.markers.MarkerIK here once it is on main
-    return _StandInMarkerIK(model, weights, ctasks)
+def _static_pose(model: Model, weights: dict[str, float], ctasks: dict[str, tuple[float, float]], time_s: float,
+                 target: np.ndarray, names: list[str]) -> np.ndarray:
+    """MarkerPlacer's static pose (n,) [rad, m]: :class:`imukin.ik.markers.MarkerIK` on OpenSim's cost (Simbody's
+    Markers goal plus QValue goals, locked and coupled coordinates strict), started from the default pose as
+    MarkerPlacer's ``assemble``; coordinates no marker moves stay at their defaults."""
+    from imukin.ik.markers import CoordinateTask, MarkerIK, MarkerIKSettings
+    ik = MarkerIK(model, weights, [CoordinateTask(n, w, v) for n, (w, v) in ctasks.items()],
+                  MarkerIKSettings(tolerance=1e-12, max_iterations=200, undetermined="hold"))
+    return ik.solve(np.array([time_s]), target[None], names, q0=model.default_q).q[0]
 
 
 def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, PlacementResult]:
@@ -463,8 +406,7 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
             ctasks[task.name] = (task.weight, v)
     if not any(pl_t.kind == "marker" and pl_t.apply for pl_t in pl.tasks):
         weights = {n: 1.0 for n in names if n in model.marker_names}
-    solver = _ik_solver(model, weights, ctasks)
-    q = solver.solve(np.array([t0]), ik_target[None], names)[0]
+    q = _static_pose(model, weights, ctasks, t0, ik_target, names)
     # IK errors over the weighted markers
     used = [n for n in weights if np.isfinite(ik_target[names.index(n)]).all()]
     p = model.marker_positions(q[None, :], used)[0]
@@ -473,7 +415,7 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     placed, moved = relocate_markers(model, q, pose, names)
     return placed, PlacementResult(
         t0, q, model.coordinate_names, moved, float(np.sqrt(np.mean(err ** 2))) if len(err) else 0.0,
-        float(err.max()) if len(err) else 0.0, used[worst] if used else "", getattr(solver, "name", "MarkerIK"))
+        float(err.max()) if len(err) else 0.0, used[worst] if used else "")
 
 
 def _coordinate_from_file(model: Model, setup: ScaleSetup, task, t0: float) -> float:
