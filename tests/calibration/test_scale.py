@@ -6,7 +6,6 @@ Both tools run the shared setup rewritten with absolute input paths, writing int
 from __future__ import annotations
 
 import re
-import shutil
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -104,11 +103,6 @@ def _frames_in_ground(osim, path: Path, q: dict | None = None):
                 c.setValue(s, q[c.getName()], False)
         m.realizePosition(s)
     out = {}
-    for f in m.getComponentsList():
-        if isinstance(f, osim.Component):
-            pass
-    for cls in ("PhysicalOffsetFrame", "Body"):
-        pass
     for fr in m.getComponentsList():
         cn = fr.getConcreteClassName()
         if cn in ("PhysicalOffsetFrame", "Body"):
@@ -229,7 +223,7 @@ def test_placed_markers_match_opensim(ours, reference, opensim):
     q_os = {c.getName(): c.getValue(s) for c in model.getCoordinateSet()}
     dq = max(abs(q_os[n] - v) for n, v in zip(res.placement.coordinate_names, res.placement.q))
     print('static pose vs OpenSim IK at 1e-10: max |dq|', dq)
-    assert dq < 1e-6, dq                       # the static pose: the same minimum
+    assert dq < 5e-7, dq                       # the static pose: the same minimum (measured 6.7e-8 rad)
     tab = read_trc(reference / "subject01_static.trc")
     pose = average_markers(tab, 1.0, 1.01)     # MarkerData::averageFrames: frames at 1.0 and 1.0167 s
     ground = model.getGround()
@@ -240,7 +234,7 @@ def test_placed_markers_match_opensim(ours, reference, opensim):
         loc = ground.findStationLocationInAnotherFrame(s, opensim.Vec3(*x), mk.getParentFrame())
         worst = max(worst, np.abs(mine[mk.getName()] - np.array([loc[i] for i in range(3)])).max())
     print('placed markers vs OpenSim: max', worst, 'm')
-    assert worst < 1e-4, worst                  # 0.1 mm (measured: ~1e-7 m)
+    assert worst < 1e-6, worst                  # acceptance 0.1 mm; measured 5.3e-8 m
     assert set(mine) == {mk.getName() for mk in model.getMarkerSet()}
     # OpenSim's MarkerPlacer as shipped stops early: its pose has a higher cost than ours
     ref_q = _mot_values(reference / "subject01_static_output.mot")

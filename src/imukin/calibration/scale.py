@@ -20,7 +20,6 @@ markers the model or the data lack are errors with the closest names.
 
 from __future__ import annotations
 
-import math
 import os
 import warnings
 import xml.etree.ElementTree as ET
