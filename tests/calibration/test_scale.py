@@ -618,3 +618,30 @@ def test_wrapping_path_forces_are_named_not_silently_scaled():
     assert get["glut_max1_r"] == before["glut_max1_r"]
     assert get["glut_max2_r"] != before["glut_max2_r"]   # pelvis -> femur_r: scaled by 1.1 exactly
     assert abs(get["glut_max2_r"] / before["glut_max2_r"] - 1.1) < 1e-12
+
+
+def test_sets_in_other_files_read_as_inline(tmp_path):
+    """<MeasurementSet file="..."/> and <IKTaskSet file="..."/> (OpenSim reads sets from files): the same results
+    as the sets inline; a misspelt element inside such a file is named with that file and line."""
+    from imukin.calibration.scale import run_scale_setup
+    base = _setup_text()
+
+    def cut(t, tag):
+        i = t.index(f"<{tag} ")
+        j = t.index(f"</{tag}>", i) + len(f"</{tag}>")
+        return t[:i] + f'<{tag} file="{tag}.xml"/>' + t[j:], t[i:j]
+    t, ms = cut(base, "MeasurementSet")
+    t, ik = cut(t, "IKTaskSet")
+    d = tmp_path / "ext"
+    d.mkdir()
+    (d / "MeasurementSet.xml").write_text(f'<?xml version="1.0"?>\n<OpenSimDocument Version="40000">{ms}</OpenSimDocument>')
+    (d / "IKTaskSet.xml").write_text(f'<?xml version="1.0"?>\n<OpenSimDocument Version="40000">{ik}</OpenSimDocument>')
+    a = run_scale_setup(_write_setup(d, lambda _: t), write=False)
+    b = run_scale_setup(_write_setup(tmp_path / "inline"), write=False)
+    assert all(np.array_equal(a.scales[k], b.scales[k]) for k in b.scales)
+    assert np.array_equal(a.placement.q, b.placement.q)
+    (d / "IKTaskSet.xml").write_text((d / "IKTaskSet.xml").read_text().replace("<weight>", "<wieght>", 1)
+                                     .replace("</weight>", "</wieght>", 1))
+    from imukin.errors import ConfigError
+    with pytest.raises(ConfigError, match=r"IKTaskSet\.xml:\d+: unknown element <wieght>.*did you mean <weight>"):
+        run_scale_setup(d / "setup.xml", write=False)

@@ -124,6 +124,11 @@ class ScaleSetup:
 
 
 class _Reader:
+    #: the schema of each set that may live in another file
+    schemas = {"MeasurementSet": _MEASUREMENTS, "ScaleSet": _SCALES, "IKTaskSet": _IK_TASKS,
+               "MarkerPairSet": _MEASUREMENTS["objects"]["Measurement"]["MarkerPairSet"],
+               "BodyScaleSet": _MEASUREMENTS["objects"]["Measurement"]["BodyScaleSet"]}
+
     def __init__(self, path: Path, lines: dict[int, int]):
         self.path, self.lines = path, lines
 
@@ -180,11 +185,28 @@ class _Reader:
         s = find_property(el, set_name)
         if s is None:
             return []
-        if s.get("file"):
-            raise self.err(f"<{set_name} file=...> (a set in another file) is not supported", s,
-                           hint="paste the set into the setup file")
+        if s.get("file") and s.get("file").lower() != "unassigned":
+            s = self.external(s, set_name)
         objs = s.find("objects")
         return [] if objs is None else [c for c in objs if isinstance(c.tag, str)]
+
+    def external(self, el, set_name) -> ET.Element:
+        """``<MeasurementSet file="x.xml"/>``: the set read from that file (relative to the setup's folder, as
+        OpenSim), checked against the same schema."""
+        p = Path(el.get("file"))
+        p = p if p.is_absolute() else self.path.parent / p
+        if not p.is_file():
+            raise self.err(f"<{set_name} file={el.get('file')!r}>: file not found", el)
+        doc = parse_xml(p, error=ConfigError)
+        found = doc if doc.tag == el.tag else doc.find(f".//{el.tag}")
+        if found is None:
+            raise ConfigError(f"no <{el.tag}> element for <{set_name}>", path=p)
+        try:
+            text = p.read_text(errors="replace")
+        except OSError:
+            text = None
+        self.lines.update(check_elements(found, p, text, schema=self.schemas[el.tag]))
+        return found
 
     # ------------------------------------------------------------------ sections
     def measurements(self, ms) -> list[Measurement]:
