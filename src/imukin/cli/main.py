@@ -156,11 +156,6 @@ def cmd_os_ik(a):
                                                                             "(<report_errors>false)"])
 
 
-def cmd_os_scale(a):
-    from imukin.cli.opensim_scale import run
-    return run(a)
-
-
 def cmd_inspect(a):
     if Path(a.file).suffix.lower() == ".osim":
         from imukin.model import describe_model, load_osim
@@ -192,6 +187,13 @@ def cmd_calibrate(a):
 
 
 def cmd_ik(a):
+    if a.markers:  # marker IK (imukin.cli.opensim)
+        from imukin.cli.opensim import cmd_ik_markers
+        return cmd_ik_markers(a)
+    if not a.orientations:
+        raise ImukinError("give --orientations (IMU IK) or --markers (marker IK)")
+    if a.json or a.tasks:
+        raise ImukinError(f"{'--json' if a.json else '--tasks'} is for marker IK (--markers)")
     from imukin.workflow import native_ik
     out = native_ik(a.model, a.orientations, a.output, sensor_to_opensim_deg=_floats3(a.sensor_to_opensim),
                     time_s=a.time, overwrite=a.overwrite, progress=a.progress, rate_hz=a.rate, method=a.method,
@@ -279,6 +281,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from imukin.cli import opensim as _opensim_cli
     """The argument tree. Every option's help names what it takes, its unit in [brackets] and its default."""
     p = _Parser(prog="imukin", description="IMU recordings to joint angles (OpenSense-compatible).")
     from imukin import __version__
@@ -323,12 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_os_ik, progress_unit="frames")
 
-    osm = sub.add_parser("opensim", help="OpenSim's marker-based tools (same setup files)")
-    osms = osm.add_subparsers(dest="tool", required=True)
-    c = osms.add_parser("scale", help="ScaleTool setup -> scaled .osim, applied ScaleSet, placed markers")
-    from imukin.cli.opensim_scale import add_arguments as _scale_arguments  # light: argparse only
-    _scale_arguments(c)
-    c.set_defaults(func=cmd_os_scale)
+    _opensim_cli.register(sub)
 
     c = sub.add_parser("inspect", help="what a reader finds in a file: sensors, rate, channels, rows, NaNs, gaps; "
                                        "for an .osim model: bodies, coordinates and ranges, IMU frames, couplers")
@@ -378,9 +376,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_calibrate)
 
-    c = sub.add_parser("ik", help="orientation IK on a calibrated model")
+    c = sub.add_parser("ik", help="orientation IK on a calibrated model (or marker IK with --markers)")
     c.add_argument("--model", required=True, metavar="OSIM", help="model calibrated by imukin calibrate")
-    c.add_argument("--orientations", required=True, metavar="FILE", help="orientations (.sto or any IMU file)")
+    c.add_argument("--orientations", metavar="FILE", help="orientations (.sto or any IMU file)")
+    _opensim_cli.add_ik_marker_options(c)
     c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"),
                    help="rotation of the data into OpenSim's frame, space-fixed X-Y-Z [deg] (default: the "
                         "calibration record's, else 0 0 0)")
