@@ -278,6 +278,11 @@ def test_static_motion_and_marker_files_match_opensim_layout(ours, reference):
     a, b = _marker_locations(d / "subject01_markers_placed.xml"), _marker_locations(d / "subject01_simbody.osim")
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
+    def frames(p):
+        return [(m.get("name"), m.findtext("socket_parent_frame").strip(), m.findtext("fixed").strip())
+                for m in ET.parse(p).getroot().iter("Marker")]
+    assert frames(d / "subject01_markers_placed.xml") == frames(reference / "subject01_markers_placed.xml")
+
 
 def _mot_labels(path: Path) -> list[str]:
     lines = path.read_text().splitlines()
