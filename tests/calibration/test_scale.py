@@ -650,3 +650,16 @@ def test_sets_in_other_files_read_as_inline(tmp_path):
     from imukin.errors import ConfigError
     with pytest.raises(ConfigError, match=r"IKTaskSet\.xml:\d+: unknown element <wieght>.*did you mean <weight>"):
         run_scale_setup(d / "setup.xml", write=False)
+
+
+def test_a_setup_naming_no_outputs_says_so(tmp_path):
+    from imukin.calibration.scale import run_scale_setup
+
+    def edit(t):
+        for tag in ("output_model_file", "output_scale_file", "output_motion_file", "output_marker_file"):
+            t = re.sub(rf"<{tag}>[^<]*</{tag}>", f"<{tag}> Unassigned </{tag}>", t)
+        return t
+    with pytest.warns(UserWarning, match="names no output file"):
+        res = run_scale_setup(_write_setup(tmp_path, edit))
+    assert res.written == [] and res.placement is not None
+    _only_inputs(tmp_path)

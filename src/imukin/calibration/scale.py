@@ -537,6 +537,9 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
         outs["placed_model" if run_placer else "scaled_model"] = Path(output)
     if write:
         check_outputs(list(outs.values()), overwrite=overwrite)
+        if not outs:
+            warn("the setup names no output file (every output is Unassigned): nothing is written; pass -o for the "
+                 "model")
 
     tables: dict[Path, object] = {}
 
