@@ -353,6 +353,9 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     X = np.asarray(table.positions_m, float)
     # IK target: TimeSeriesTable::averageRow (the rows with t0 <= t <= t1)
     rows = (t >= t0) & (t <= t1)
+    if not rows.any():
+        warn(f"MarkerPlacer: no frame lies in {t0:g}-{t1:g} s; the static pose is solved on the frame at "
+             f"{t[_frame_range(t, t0, t1)[0]]:g} s (OpenSim's average of no rows would be NaN)")
     with warnings.catch_warnings():   # an all-NaN marker stays NaN (named below), without numpy's warning
         warnings.simplefilter("ignore", RuntimeWarning)
         ik_target = np.nanmean(X[rows], axis=0) if rows.any() else X[_frame_range(t, t0, t1)[0]]
