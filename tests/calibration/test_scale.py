@@ -663,3 +663,12 @@ def test_a_setup_naming_no_outputs_says_so(tmp_path):
         res = run_scale_setup(_write_setup(tmp_path, edit))
     assert res.written == [] and res.placement is not None
     _only_inputs(tmp_path)
+
+
+def test_placer_range_between_two_frames_is_named(tmp_path):
+    from imukin.calibration.scale import run_scale_setup
+    setup = _write_setup(tmp_path, lambda t: t.replace(
+        "<time_range>       1.00000000       1.01000000 </time_range>", "<time_range> 1.001 1.002 </time_range>"))
+    with pytest.warns(UserWarning, match=r"no frame lies in 1.001-1.002 s; the static pose is solved on the frame at 1 s"):
+        res = run_scale_setup(setup, write=False)
+    assert res.placement is not None and np.isfinite(res.placement.q).all()
