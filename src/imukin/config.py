@@ -27,26 +27,36 @@ Schema (paths relative to the TOML file; every key is checked, unknown keys are 
     time_s = [0.0, 10.0]                # omit: whole trial
     method = "exact"                    # or "opensense" (OpenSense's IPOPT path), "euler", "riemannian", "generalized"
 
+    [markers]                           # the optical chain (imukin.apps.optical); with [trial] both run
+    scale_setup = "Setup_Scale.xml"     # OpenSim ScaleTool setup (omit: no scaling, IK on the given model)
+    ik_setup = "Setup_IK.xml"           # OpenSim InverseKinematicsTool setup (or: trial, model, tasks)
+    model = "generic.osim"              # in place of the scale setup's model (no scale setup: the IK model)
+    marker_set = "MarkerSet.xml"        # in place of the scale setup's marker set
+    static = "static.trc"               # in place of the scale setup's static trial
+    trial = "walk.trc"                  # in place of the IK setup's marker file
+    mass_kg = 72.6                      # in place of the scale setup's subject mass
+    tasks = "IK_Tasks.xml"              # IKTaskSet without ik_setup (default: every model marker, weight 1)
+    time_s = [0.4, 1.6]                 # IK time range (default: the setup's, else the whole trial)
+    fill = "auto"                       # gap filling: auto, spline, pattern, rigid, pca, none
+    max_gap_frames = 20                 # longest gap the spline fills [frames]
+    segments = "segments.toml"          # marker clusters for rigid / pattern fill
+    fill_ends = false                   # rigid / PCA may fill gaps touching a trial's ends
+
     [output]
     dir = "results"                     # created; a rerun resumes (imukin-run.json), see run_config
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import re
-import time
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
+from imukin.apps.runrecord import MANIFEST, Stage, run_stages
 from imukin.errors import ConfigError, InputError
-from imukin.io.files import add_interruption_hint, atomic_write_text, check_outputs
 from imukin.rotation import check_angle_unit
 
-__all__ = ["SCHEMA", "load_config", "run_config"]
+__all__ = ["SCHEMA", "MANIFEST", "load_config", "run_config"]
 
 SCHEMA = {
     "trial": {"model": str, "orientations": str, "mapping": str, "rate_hz": (int, float)},
@@ -54,6 +64,9 @@ SCHEMA = {
                     "heading": str, "refine_heading": bool, "per_sensor_heading": bool},
     "fusion": {"method": str, "params": dict, "cutoff_hz": (int, float), "use_mag": bool},
     "ik": {"time_s": list, "method": str},
+    "markers": {"scale_setup": str, "ik_setup": str, "model": str, "marker_set": str, "static": str, "trial": str,
+                "mass_kg": (int, float), "tasks": str, "time_s": list, "fill": str, "max_gap_frames": int,
+                "segments": str, "fill_ends": bool},
     "output": {"dir": str},
 }
 _STRINGS = re.compile(r'"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'')
@@ -105,98 +118,39 @@ def load_config(path) -> dict:
                 raise ConfigError(f"[{sec}] {k} = {v!r}: numbers must be finite", path=path)
             if k in ("rate_hz", "cutoff_hz") and not isinstance(v, bool) and v <= 0:
                 raise ConfigError(f"[{sec}] {k} = {v!r} must be a positive number of Hz", path=path)
-    for sec, keys in REQUIRED.items():
-        for k in keys:
-            if k not in cfg.get(sec, {}):
-                raise ConfigError(f"[{sec}] {k} is required", path=path)
+    if "markers" not in cfg or "trial" in cfg:   # [markers] alone: the optical chain only, no IMU stages
+        for sec, keys in REQUIRED.items():
+            for k in keys:
+                if k not in cfg.get(sec, {}):
+                    raise ConfigError(f"[{sec}] {k} is required", path=path,
+                                      hint="or give a [markers] section alone for the optical chain")
+    elif any(sec in cfg for sec in ("calibration", "fusion", "ik")):
+        sec = next(sec for sec in ("calibration", "fusion", "ik") if sec in cfg)
+        raise ConfigError(f"[{sec}] is for the IMU stages, which need [trial]; the marker IK's settings go in "
+                          "[markers] (time_s, tasks)", path=path)
+    mk = cfg.get("markers")
+    if mk is not None:
+        if "ik_setup" not in mk and "trial" not in mk:
+            raise ConfigError("[markers] needs ik_setup, or trial (with model or scale_setup)", path=path)
+        if "fill" in mk and mk["fill"] not in ("auto", "spline", "pattern", "rigid", "pca", "none"):
+            raise ConfigError(f"[markers] fill = {mk['fill']!r} must be one of auto, spline, pattern, rigid, pca, none",
+                              path=path)
+        if mk.get("max_gap_frames", 0) < 0:
+            raise ConfigError(f"[markers] max_gap_frames = {mk['max_gap_frames']} must be 0 or more frames", path=path)
+        if "mass_kg" in mk and not mk["mass_kg"] > 0:
+            raise ConfigError(f"[markers] mass_kg = {mk['mass_kg']!r} must be a positive mass [kg]", path=path)
     for sec, k, n in (("calibration", "sensor_to_opensim_deg", 3), ("calibration", "static_window_s", 2),
-                      ("ik", "time_s", 2)):
+                      ("ik", "time_s", 2), ("markers", "time_s", 2)):
         v = cfg.get(sec, {}).get(k)
         if v is not None and (len(v) != n or not all(isinstance(x, (int, float)) for x in v)):
             raise ConfigError(f"[{sec}] {k} must be {n} numbers", path=path)
-    if "orientations" not in cfg["trial"] and "mapping" not in cfg["trial"]:
+    if "trial" in cfg and "orientations" not in cfg["trial"] and "mapping" not in cfg["trial"]:
         raise ConfigError("[trial] orientations is required (or mapping, for a raw Xsens trial)", path=path)
     so = cfg.get("calibration", {}).get("sensor_to_opensim_deg")
     if so is not None:
         check_angle_unit(so, "deg", what="[calibration] sensor_to_opensim_deg", path=path)
     cfg["_base"] = path.parent
     return cfg
-
-
-MANIFEST = "imukin-run.json"
-_MANIFEST_VERSION = 1
-
-
-def _digest(path: Path) -> str:
-    """SHA-256 of a file, or of a folder's regular files (names and contents, not recursive: a reader's folder)."""
-    h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(f for f in path.iterdir() if f.is_file() and not f.name.startswith("."))
-    for f in files:
-        if path.is_dir():
-            h.update(f.name.encode() + b"\0")
-        with open(f, "rb") as fh:
-            while chunk := fh.read(1 << 20):
-                h.update(chunk)
-        h.update(b"\0")
-    return h.hexdigest()
-
-
-def _settings_digest(settings: dict) -> str:
-    from imukin import __version__
-    text = json.dumps({"imukin": __version__, **settings}, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-@dataclass
-class _Stage:
-    """One step of ``imukin run``: what it reads, how it is set, what it writes, and how to run it."""
-
-    name: str
-    inputs: list[Path]
-    settings: dict
-    outputs: list[Path]
-    run: Callable[[], list[str]]
-
-
-class _Manifest:
-    """``<output dir>/imukin-run.json``: per stage, the inputs' and settings' digests and the outputs written."""
-
-    def __init__(self, odir: Path):
-        self.path = odir / MANIFEST
-        self.stages: dict[str, dict] = {}
-        if self.path.exists():
-            try:
-                data = json.loads(self.path.read_text())
-                if data.get("version") != _MANIFEST_VERSION or not isinstance(data.get("stages"), dict):
-                    raise ValueError("unknown layout")
-            except (ValueError, OSError) as exc:
-                raise ConfigError(f"unreadable run record ({exc})", path=self.path,
-                                  hint="delete it and rerun with --overwrite") from None
-            self.stages = data["stages"]
-
-    def ours(self) -> set[str]:
-        return {name for rec in self.stages.values() for name in rec.get("outputs", {})}
-
-    def save(self, config: Path) -> None:
-        text = json.dumps({"version": _MANIFEST_VERSION, "config": str(config), "stages": self.stages}, indent=1)
-        atomic_write_text(self.path, text + "\n", overwrite=True)
-
-
-def _why_redo(rec: dict | None, inputs: dict, settings: str, outputs: list[Path], odir: Path) -> str | None:
-    """None when the recorded stage is complete and current, else why it runs (again)."""
-    if rec is None:
-        return "not run before"
-    if rec.get("status") != "done":
-        return "interrupted before, redone"
-    changed = [Path(p).name for p in inputs if rec.get("inputs", {}).get(p) != inputs[p]]
-    if changed:
-        return f"input changed ({', '.join(changed)}), redone"
-    if rec.get("settings") != settings:
-        return "settings changed, redone"
-    missing = [p.name for p in outputs if not p.exists()]
-    if missing:
-        return f"output missing ({', '.join(missing)}), redone"
-    return None
 
 
 def _mapped_trial_names(tr, rel) -> tuple[Path, Path | None, str]:
@@ -236,23 +190,22 @@ def _run_mapped_trial(mp, data, rate_hz, fu, out: Path) -> list[str]:
     return lines
 
 
-def run_config(path, *, overwrite: bool = False) -> list[str]:
-    """``imukin run CONFIG.toml``: fusion (if asked), calibration, IK; resumable.
+def _markers_settings(mk: dict, rel):
+    """[markers] as :class:`imukin.apps.optical.OpticalSettings` (paths relative to the TOML file)."""
+    from imukin.apps.optical import OpticalSettings
+    p = lambda k: rel(mk[k]) if k in mk else None  # noqa: E731
+    return OpticalSettings(scale_setup=p("scale_setup"), ik_setup=p("ik_setup"), model=p("model"),
+                           marker_set=p("marker_set"), static=p("static"), trial=p("trial"),
+                           mass_kg=mk.get("mass_kg"), tasks=p("tasks"),
+                           time_s=tuple(mk["time_s"]) if "time_s" in mk else None, fill=mk.get("fill", "auto"),
+                           max_gap_frames=mk.get("max_gap_frames", 20), segments=p("segments"),
+                           fill_ends=mk.get("fill_ends", False))
 
-    ``<output dir>/imukin-run.json`` records each finished stage (digests of its inputs and
-    settings, and of the outputs it wrote). A rerun skips the stages whose inputs, settings and
-    outputs are unchanged and redoes the others (an interrupted stage, a changed input or
-    setting, a deleted output); ``overwrite`` redoes every stage. Files in the folder that no
-    earlier run wrote, and outputs edited since, are never replaced without ``overwrite``.
-    """
+
+def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
+    """The IMU stages of [trial] (read, fusion, calibration, ik), the calibrated model and the .mot."""
     from imukin.workflow import native_calibrate, native_ik, native_ik_paths  # lazy: the config is checked before the numba stages load
-    cfg = load_config(path)
-    base = cfg["_base"]
-    rel = lambda p: Path(p) if Path(p).is_absolute() else base / p  # noqa: E731
-    tr, cal, ik, out = cfg["trial"], cfg.get("calibration", {}), cfg.get("ik", {}), cfg.get("output", {})
-    odir = rel(out.get("dir", "results"))
-    if odir.exists() and not odir.is_dir():
-        raise ConfigError("[output] dir is not a folder", path=odir)
+    tr, cal, ik = cfg["trial"], cfg.get("calibration", {}), cfg.get("ik", {})
     mapped = _mapped_trial_names(tr, rel) if "mapping" in tr else None
     model = rel(tr["model"])
     if not model.is_file():
@@ -261,13 +214,13 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
     fu = cfg.get("fusion")
     six_d = fu is not None and not fu.get("use_mag", True)
     calibrated = odir / f"{model.stem}_calibrated.osim"
-    stages: list[_Stage] = []
+    stages: list[Stage] = []
     if mapped is not None:
         mp, data, stem = mapped
         orient = odir / f"{stem}.sto"
         mset = {"mapping": str(mp), "rate_hz": rate, "fusion": fu}
-        stages.append(_Stage("read", [mp] + ([data] if data is not None else []), mset, [orient],
-                             lambda: _run_mapped_trial(mp, data, rate, fu, orient)))
+        stages.append(Stage("read", [mp] + ([data] if data is not None else []), mset, [orient],
+                            lambda: _run_mapped_trial(mp, data, rate, fu, orient)))
         fu = None  # fused by the read stage, if asked
         raw = orient
     else:
@@ -281,7 +234,7 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
         from imukin.workflow import fuse_file
         fset = {"method": fu.get("method", "vqf"), "params": fu.get("params"), "rate_hz": rate,
                 "cutoff_hz": fu.get("cutoff_hz"), "use_mag": fu.get("use_mag", True)}
-        stages.append(_Stage("fusion", [raw], fset, [orient], lambda: fuse_file(
+        stages.append(Stage("fusion", [raw], fset, [orient], lambda: fuse_file(
             raw, orient, method=fset["method"], params=fset["params"], rate_hz=rate, cutoff_hz=fset["cutoff_hz"],
             use_mag=fset["use_mag"], overwrite=True).lines))
     cset = {"base_imu": cal.get("base_imu"), "base_heading": cal.get("base_heading", "z"),
@@ -293,45 +246,47 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
     def do_calibrate():
         c = native_calibrate(model, orient, calibrated, overwrite=True, **cset)
         return c.lines + (c.refinement.report_lines() if c.refinement else [])
-    stages.append(_Stage("calibration", [model, orient], cset, [calibrated], do_calibrate))
+    stages.append(Stage("calibration", [model, orient], cset, [calibrated], do_calibrate))
     kset = {"time_s": ik.get("time_s"), "method": ik.get("method", "exact"), "rate_hz": rate}
-    stages.append(_Stage("ik", [calibrated, orient], kset, [mot, err], lambda: native_ik(
+    stages.append(Stage("ik", [calibrated, orient], kset, [mot, err], lambda: native_ik(
         calibrated, orient, mot, time_s=kset["time_s"], overwrite=True, rate_hz=rate, method=kset["method"]).lines))
+    return stages, calibrated, mot
 
-    odir.mkdir(parents=True, exist_ok=True)
-    man = _Manifest(odir)
-    ours = man.ours()
-    planned = [p for st in stages for p in st.outputs]
-    if not overwrite:
-        foreign = [p for p in planned if p.exists() and p.name not in ours]
-        if foreign:
-            raise ConfigError(f"{len(foreign)} output(s) exist in the output folder but no earlier `imukin run` "
-                              f"wrote them (not in {MANIFEST}): " + ", ".join(p.name for p in foreign), path=odir,
-                              hint="move them away, set another [output] dir, or pass --overwrite to replace them")
-        edited = [p for st in stages for p in st.outputs if p.exists()
-                  and man.stages.get(st.name, {}).get("outputs", {}).get(p.name) not in (None, _digest(p))]
-        if edited:
-            raise ConfigError("changed since `imukin run` wrote it: " + ", ".join(p.name for p in edited), path=odir,
-                              hint="move it away to keep it, or pass --overwrite to redo its stage")
-    check_outputs(planned, overwrite=True)  # announced for the interruption message
-    add_interruption_hint(f"rerun `imukin run {path}` to resume: finished stages are kept and skipped")
-    lines: list[str] = []
-    for st in stages:
-        inputs = {str(p.resolve()): _digest(p) for p in st.inputs}
-        sdig = _settings_digest(st.settings)
-        rec = man.stages.get(st.name)
-        why = "--overwrite, redone" if overwrite else _why_redo(rec, inputs, sdig, st.outputs, odir)
-        if why is None:
-            lines.append(f"[{st.name}] skipped: inputs and settings unchanged since {rec.get('finished', '?')}")
-            lines += rec.get("lines", [])
-            continue
-        man.stages[st.name] = {"status": "started", "inputs": inputs, "settings": sdig,
-                               "outputs": {p.name: None for p in st.outputs}}
-        man.save(path)
-        got = st.run()
-        man.stages[st.name] = {"status": "done", "inputs": inputs, "settings": sdig,
-                               "outputs": {p.name: _digest(p) for p in st.outputs if p.exists()},
-                               "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "lines": got}
-        man.save(path)
-        lines += [f"[{st.name}] {why}"] + got
-    return lines + [f"calibrated model -> {calibrated}", f"joint angles -> {mot}", f"run record -> {man.path}"]
+
+def run_config(path, *, overwrite: bool = False) -> list[str]:
+    """``imukin run CONFIG.toml``: fusion (if asked), calibration, IK ([trial]) and the optical chain ([markers]:
+    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`); resumable.
+
+    ``<output dir>/imukin-run.json`` records each finished stage (digests of its inputs and
+    settings, and of the outputs it wrote). A rerun skips the stages whose inputs, settings and
+    outputs are unchanged and redoes the others (an interrupted stage, a changed input or
+    setting, a deleted output); ``overwrite`` redoes every stage. Files in the folder that no
+    earlier run wrote, and outputs edited since, are never replaced without ``overwrite``.
+    """
+    cfg = load_config(path)
+    base = cfg["_base"]
+    rel = lambda p: Path(p) if Path(p).is_absolute() else base / p  # noqa: E731
+    odir = rel(cfg.get("output", {}).get("dir", "results"))
+    if odir.exists() and not odir.is_dir():
+        raise ConfigError("[output] dir is not a folder", path=odir)
+    stages: list[Stage] = []
+    tail: list[str] = []
+    if "trial" in cfg:
+        imu, calibrated, mot = _imu_stages(cfg, rel, odir)
+        stages += imu
+        tail += [f"calibrated model -> {calibrated}", f"joint angles -> {mot}"]
+    plan = None
+    if "markers" in cfg:
+        from imukin.apps.optical import optical_stages
+        plan = optical_stages(_markers_settings(cfg["markers"], rel), odir)
+        imu_outputs = {q.name for st in stages for q in st.outputs}
+        clash = [p.name for st in plan.stages for p in st.outputs if p.name in imu_outputs]
+        if clash:
+            raise ConfigError(f"[trial] and [markers] would write the same file(s): {', '.join(clash)}", path=path,
+                              hint="give them different trial names, or run them with different [output] dir")
+        stages += plan.stages
+    lines, man = run_stages(stages, odir, path, overwrite=overwrite, rerun=f"imukin run {path}")
+    if plan is not None:
+        from imukin.apps.optical import optical_summary, summary_lines
+        tail = summary_lines(optical_summary(plan)) + tail
+    return lines + tail + [f"run record -> {man.path}"]

@@ -935,11 +935,13 @@ def run_marker_ik_setup(setup_path, model=None, results_dir=None, overwrite=Fals
     Writes ``output_motion_file`` (relative to the setup file, as OpenSim; into ``results_dir`` when given),
     ``<name>_ik_marker_errors.sto`` (report_errors) and ``<name>_ik_model_marker_locations.sto``
     (report_marker_locations) into the results directory. ``model``: a .osim path (or a loaded Model) in
-    place of <model_file>. Solves OpenSim's cost to its minimum (:class:`imukin.ik.markers.MarkerIK`)."""
+    place of <model_file>. Solves OpenSim's cost to its minimum (:class:`imukin.ik.markers.MarkerIK`).
+    ``setup_path`` may be a :class:`imukin.io.marker_setup.MarkerIKSetup` already read (e.g. with its marker
+    file replaced)."""
     from imukin.ik.markers import MarkerIKSettings
-    from imukin.io.marker_setup import read_marker_ik_setup
+    from imukin.io.marker_setup import MarkerIKSetup, read_marker_ik_setup
     from imukin.model import Model
-    st = read_marker_ik_setup(setup_path)
+    st = setup_path if isinstance(setup_path, MarkerIKSetup) else read_marker_ik_setup(setup_path)
     if st.marker_file is None:
         raise ConfigError("<marker_file> is empty", path=st.path)
     rdir = Path(results_dir) if results_dir else st.results_directory

@@ -507,8 +507,9 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
                     *, write: bool = True) -> ScaleRunResult:
     """Run an OpenSim Scale setup file (see the module docstring). ``output`` replaces the final model file
     (the MarkerPlacer's ``output_model_file`` when it runs, else the ModelScaler's). Every output is checked
-    before anything is written and all are written together, or none."""
-    setup = read_scale_setup(setup_path)
+    before anything is written and all are written together, or none. ``setup_path`` may be a
+    :class:`ScaleSetup` already read (e.g. with its marker files or outputs replaced)."""
+    setup = setup_path if isinstance(setup_path, ScaleSetup) else read_scale_setup(setup_path)
     notes: list[str] = []
 
     def warn(msg: str) -> None:

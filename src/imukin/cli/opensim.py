@@ -84,6 +84,11 @@ def register(sub) -> None:
     c = gs.add_parser("scale", help="ScaleTool setup -> scaled .osim, applied ScaleSet, placed markers")
     opensim_scale.add_arguments(c)
     c.set_defaults(func=opensim_scale.run)
+    from imukin.cli import opensim_pipeline   # argparse only: keeps --help fast
+    c = gs.add_parser("pipeline", help="the optical chain: static trial -> fill -> scale -> trial -> fill -> marker "
+                                       "IK -> .mot, errors, error plot, summary (resumable)")
+    opensim_pipeline.add_arguments(c)
+    c.set_defaults(func=opensim_pipeline.run)
 
 
 def add_ik_marker_options(c) -> None:
