@@ -249,6 +249,25 @@ def test_run_config_without_setups(tmp_path):
         assert np.abs(oc[c] - rc_[c]).max() < SHIPPED_MAX_DEG, c
 
 
+def test_run_config_with_trial_and_markers_runs_both(tmp_path):
+    """[trial] (a simulated IMU trial) and [markers] (OpenSim's walk1 IK) in one TOML: every stage of both."""
+    from imukin.simulate import lower_limb_osim
+    from imukin.simulate.cli_simulate import run_simulate
+    from imukin.simulate.gait import trial as gait_trial
+    (tmp_path / "model.osim").write_text(lower_limb_osim(imus=False))
+    run_simulate("builtin", gait_trial(1.0, 1.0, 100.0), None, tmp_path / "sim", formats=("sto",))
+    cfg = _toml(tmp_path, '[trial]\nmodel = "model.osim"\norientations = "sim/orientations.sto"\n'
+                          '[calibration]\nstatic_window_s = [0.0, 0.5]\n'
+                          f'[markers]\nik_setup = "{need(GAIT / "subject01_Setup_IK.xml")}"\nfill = "none"\n')
+    rc, so, se = run("run", cfg)
+    assert rc == 0, se
+    got = [ln.split("]")[0][1:] for ln in so.splitlines() if ln.startswith("[")]
+    assert got == ["calibration", "ik", "marker-ik"], got
+    res = tmp_path / "results"
+    assert (res / "ik_orientations.mot").is_file() and (res / "subject01_walk1_ik.mot").is_file()
+    assert "calibrated model ->" in so and "summary:" in so
+
+
 # ------------------------------------------------------------------------------------------------ bad input
 def _one_line_error(rc, so, se, *words):
     assert rc == 2, (rc, so, se)
@@ -311,3 +330,13 @@ def test_bad_fill_settings(tmp_path):
     rc, so, se = run("run", cfg)
     _one_line_error(rc, so, se, "scale setup")
     assert not (tmp_path / "results").exists()
+
+
+def test_time_range_outside_the_trial_is_refused_before_any_stage(tmp_path):
+    d = _subject(tmp_path / "s")
+    ik = d / "subject01_Setup_IK.xml"
+    ik.write_text(ik.read_text().replace("<time_range> 0.4 1.6", "<time_range> 5 6"))
+    out = tmp_path / "out"
+    rc, so, se = _pipeline(d, out)
+    _one_line_error(rc, so, se, "5-6 s", "outside", "subject01_walk1.trc")
+    assert not out.exists()

@@ -106,11 +106,6 @@ def _close(name: str, valid) -> str:
     return ", ".join(near) if near else "none close"
 
 
-def _marker_names(path: Path) -> list[str]:
-    from imukin.io.markers import read_markers
-    return list(read_markers(path).names)
-
-
 # ----------------------------------------------------------------------------------------------- stages
 def _fill_stage(name: str, src: Path, odir: Path, s: OpticalSettings) -> tuple[Stage, Path, Path]:
     """Fill ``src``'s gaps into ``<odir>/<stem>_filled.trc`` and report every gap in ``<stem>_gaps.json``."""
@@ -287,7 +282,14 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike) -> OpticalPlan:
             m = load_marker_set(_file(s.marker_set, "marker set file"), m)
             ik_model = m
         model_markers = m.marker_names
-    trial_names = _marker_names(trial)
+    from imukin.io.markers import read_markers
+    trial_table = read_markers(trial)
+    trial_names, tt = list(trial_table.names), trial_table.time_s
+    t0, t1 = ik_setup.time_range
+    if t0 > tt[-1] + 1e-9 or t1 < tt[0] - 1e-9:
+        raise ConfigError(f"time range {t0:g}-{t1:g} s is outside the trial {trial.name} ({tt[0]:.3f}-{tt[-1]:.3f} s)",
+                          path=ik_setup.path if s.time_s is None else None,
+                          hint="fix <time_range> ([markers] time_s)")
     for t in ik_setup.marker_tasks:
         if t.apply and t.name not in model_markers:
             raise ConfigError(f"marker task '{t.name}' names no marker of the model (closest in the model: "
