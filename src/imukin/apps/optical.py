@@ -310,7 +310,8 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike) -> OpticalPlan:
     summary = odir / f"{ik_setup.name}_pipeline_summary.json"
     ik_outs = [mot, errors] + ([run_ik.locations_file] if run_ik.report_marker_locations else []) + [plot, summary]
     ik_inputs = ([s.ik_setup] if s.ik_setup else []) + ([s.tasks] if s.tasks else []) + [ik_model_path, trial_used] \
-        + ([s.marker_set] if ik_model is not None else [])
+        + ([s.marker_set] if ik_model is not None else []) \
+        + ([ik_setup.coordinate_file] if ik_setup.coordinate_file is not None else [])
 
     def do_ik() -> list[str]:
         from imukin.io import atomic_write_text

@@ -28,7 +28,7 @@ def _frames(v: str) -> int:
 def add_arguments(c) -> None:
     """The options of ``imukin opensim pipeline``."""
     c.add_argument("--scale", metavar="SETUP_SCALE.xml", help="OpenSim ScaleTool setup (static trial, "
-                   "measurements, MarkerPlacer); without it the IK runs on the IK setup's model, unscaled")
+                   "measurements, MarkerPlacer) (default: none: the IK runs on the IK setup's model, unscaled)")
     c.add_argument("--ik", required=True, metavar="SETUP_IK.xml", help="OpenSim InverseKinematicsTool setup (the "
                    "trial, marker tasks, time range); with --scale its model is the scaled, placed one")
     c.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for every output (created); a "
@@ -53,8 +53,11 @@ def run(a) -> list[str]:
     s = OpticalSettings(scale_setup=Path(a.scale) if a.scale else None, ik_setup=Path(a.ik), fill=a.fill,
                         max_gap_frames=a.max_gap_frames, segments=Path(a.segments) if a.segments else None,
                         fill_ends=a.fill_ends)
-    cmd = " ".join(["imukin opensim pipeline"] + (["--scale", a.scale] if a.scale else []) + ["--ik", a.ik, "-o",
-                                                                                             a.output])
+    opts = (["--scale", a.scale] if a.scale else []) + ["--ik", a.ik, "-o", a.output] \
+        + (["--fill", a.fill] if a.fill != "auto" else []) \
+        + (["--max-gap-frames", str(a.max_gap_frames)] if a.max_gap_frames != 20 else []) \
+        + (["--segments", a.segments] if a.segments else []) + (["--fill-ends"] if a.fill_ends else [])
+    cmd = " ".join(["imukin opensim pipeline"] + opts)
     res = run_optical_pipeline(s, a.output, overwrite=a.overwrite, rerun=cmd)
     if a.json:
         print("\n".join(res.lines), file=sys.stderr, flush=True)
