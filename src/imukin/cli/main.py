@@ -445,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_simulate)
 
+    from imukin.cli.markers import add_parser as add_markers_parser
+    add_markers_parser(sub, _OVERWRITE, _JSON)
+
     pr = sub.add_parser("predict", help="motion-intention prediction (thesis ch. 4): train, evaluate, protocols")
     prs = pr.add_subparsers(dest="predict_cmd", required=True)
     _pj = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l", "ankle_angle_l")
@@ -575,7 +578,7 @@ def main(argv=None) -> int:
                 args = build_parser().parse_args(argv)
                 warnings.showwarning = _show_warning
                 label = " ".join(x for x in (args.command, getattr(args, "tool", None), getattr(args, "bench", None),
-                                             getattr(args, "predict_cmd", None)) if x)
+                                             getattr(args, "predict_cmd", None), getattr(args, "markers_cmd", None)) if x)
                 t0 = time.perf_counter()
                 with _Progress(label, getattr(args, "progress_unit", "")) as args.progress:
                     lines = args.func(args)
