@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from imukin.io.markers import read_trc
 from imukin.signal.markers import fill_gaps, read_segments
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,9 +51,9 @@ def trials():
     out = []
     seg_file = ROOT / "docs" / "segments_gait2354.toml"
     for stem in ("subject01_walk1", "subject01_static"):
-        import trc as _t  # STOPGAP
-        nm, rt, ps = _t.read_trc(SHARED / "gait2354" / f"{stem}.trc")
-        out.append((stem, nm, rt, ps, np.zeros(len(ps), bool), read_segments(seg_file, nm)))
+        t = read_trc(SHARED / "gait2354" / f"{stem}.trc")
+        out.append((stem, list(t.names), t.rate_hz, t.positions_m, np.zeros(t.n_frames, bool),
+                    read_segments(seg_file, t.names)))
     names, rate, pos, occ, seg = chain_trial()
     pos = pos.copy()
     pos[occ] = np.nan
@@ -106,9 +107,10 @@ def ktk_cluster(pos, names, rate, j, a, b, segments):
     return None if np.isnan(v).any() else v
 
 
-def run_trial(name, names, rate, pos, occluded, segments, k, rng, with_ktk):
-    """{method: {length: (sum of squared errors [m^2], frames, filled gaps, gaps)}}."""
-    seg_of = {m: s for s, ms in segments.items() for m in ms}
+def run_trial(name, names, rate, pos, occluded, segments, k, rng, with_ktk, rigid_only=False):
+    """{method: {length: (sum of squared errors [m^2], frames, filled gaps, gaps)}}; gaps in markers of the
+    segments (``rigid_only``: of segments with >= 4 markers, where a rigid-body fill is possible)."""
+    seg_of = {m: s for s, ms in segments.items() for m in ms if not rigid_only or len(ms) >= 4}
     cands = [j for j, nm in enumerate(names) if nm in seg_of and not np.isnan(pos[:, j]).all()]
     acc = {m: {L: [0.0, 0, 0, 0] for L in LENGTHS} for m in METHODS}
     secs = {m: 0.0 for m in METHODS}
@@ -162,7 +164,7 @@ def table(name, acc, with_ktk):
                 cells.append(f"- (0/{total})")
             else:
                 rm = 1000 * np.sqrt(sse / nf)
-                cells.append(f"{rm:.2f}" + ("" if filled == total else f" ({filled}/{total})"))
+                cells.append((f"{rm:.2f}" if rm >= 0.1 else f"{rm:.1e}") + ("" if filled == total else f" ({filled}/{total})"))
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return lines
 
@@ -175,15 +177,21 @@ def main():
     a = ap.parse_args()
     with_ktk = not a.no_ktk
     if with_ktk:
-        import kineticstoolkit
-        ktk_version = kineticstoolkit.__version__ if hasattr(kineticstoolkit, "__version__") else "?"
+        from importlib.metadata import version
+        ktk_version = version("kineticstoolkit")
     print(f"# bench_gapfill {date.today()} {platform.machine()} {platform.python_version()}, "
           f"{a.positions} gaps per trial and length, seed {a.seed}"
           + (f", kineticstoolkit {ktk_version}" if with_ktk else ""))
-    for name, names, rate, pos, occ, seg in trials():
+    runs = []
+    for trial in trials():
+        runs.append((trial, False))
+        if trial[0].startswith("subject01"):
+            runs.append((trial, True))  # the feet: the segments of >= 4 markers, where rigid fill applies
+    for (name, names, rate, pos, occ, seg), rigid_only in runs:
         rng = np.random.default_rng(a.seed)
-        acc, secs = run_trial(name, names, rate, pos, occ, seg, a.positions, rng, with_ktk)
-        print(f"\n## {name}: {pos.shape[0]} frames at {rate:g} Hz, {pos.shape[1]} markers; RMSE [mm] "
+        acc, secs = run_trial(name, names, rate, pos, occ, seg, a.positions, rng, with_ktk, rigid_only)
+        which = "gaps in foot markers only (6-marker segments)" if rigid_only else "gaps in any segment's markers"
+        print(f"\n## {name}: {pos.shape[0]} frames at {rate:g} Hz, {pos.shape[1]} markers, {which}; RMSE [mm] "
               "(filled/cut when not all)")
         print("\n".join(table(name, acc, with_ktk)))
         n = sum(acc["auto"][L][3] for L in LENGTHS)

@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from imukin.errors import ConfigError, InputError
+from imukin.io.markers import read_trc
 from imukin.signal.markers import (
     GapFillResult, PcaSettings, fill_gaps, fill_pattern, fill_pca, fill_rigid, fill_spline, read_segments,
 )
@@ -264,15 +265,6 @@ def test_segments_toml(tmp_path):
 
 # ------------------------------------------------------------------------------------------ real trials
 
-def _read_trc(path):  # STOPGAP until imukin.io.markers lands
-    lines = open(path).read().splitlines()
-    names = [x for x in lines[3].split("\t")[2:] if x.strip()]
-    rows = [r.split("\t") for r in lines[5:] if r.strip()]
-    a = np.array([[float(x) if x.strip() else np.nan for x in (r + [""] * (2 + 3 * len(names)))[:2 + 3 * len(names)]]
-                  for r in rows])
-    return names, float(lines[2].split("\t")[0]), a[:, 2:].reshape(len(a), len(names), 3) / 1000
-
-
 def _rmse_mm(a, b):
     return 1000 * float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=-1))))
 
@@ -282,7 +274,8 @@ def test_walk_trial_cut_gaps_filled_within_bounds():
     segments, compared with the withheld positions. Bounds (docs/markers.md, measured in
     benchmarks/bench_gapfill.py): spline gaps of 10 frames within 10 mm RMSE, a 60-frame foot gap (rigid)
     within 10 mm, a 60-frame thigh gap (pattern) within 50 mm, and PCA on a 60-frame gap within 10 mm."""
-    names, rate, true = _read_trc(need(SHARED / "gait2354" / "subject01_walk1.trc"))
+    table = read_trc(need(SHARED / "gait2354" / "subject01_walk1.trc"))
+    names, rate, true = table.names, table.rate_hz, table.positions_m
     segs = read_segments(ROOT / "docs" / "segments_gait2354.toml", names)
     assert not np.isnan(true).any()
     cut = {"R.ASIS": (30, 40), "L.Shank.Front": (70, 80), "R.Heel": (40, 100), "L.Thigh.Front": (50, 110)}
