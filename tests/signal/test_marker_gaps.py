@@ -231,6 +231,10 @@ def test_bad_arguments_are_clear_errors():
     q[3, 0, 0] = np.inf
     with pytest.raises(InputError, match="infinite"):
         fill_spline(q)
+    with pytest.raises(InputError, match="duplicate marker names: a"):
+        fill_gaps(p, rate_hz=RATE, names=["a", "a", "b", "c"])
+    with pytest.raises(InputError, match="3 marker names for 4 markers"):
+        fill_gaps(p, rate_hz=RATE, names=["a", "b", "c"])
     with pytest.raises(ConfigError, match=r"unknown marker\(s\) in the segments: 'R.ASIZ' \(closest: R.ASIS"):
         fill_gaps(p, segments={"pelvis": ["R.ASIZ", "L.ASIS"]}, rate_hz=RATE,
                   names=["R.ASIS", "L.ASIS", "V.Sacral", "X"])

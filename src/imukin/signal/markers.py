@@ -102,7 +102,7 @@ class MarkerGap:
         return self.method != "unfilled"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GapFillResult:
     """positions (N, M, 3) [m]: the input with the filled gaps (read-only); names (M,); rate_hz [Hz];
     gaps: every gap of every marker, in marker then frame order."""
@@ -503,6 +503,9 @@ def fill_gaps(pos, method: str = "auto", max_gap_frames: int = 20, segments: Map
     names = tuple(f"marker{k + 1}" for k in range(m)) if names is None else tuple(str(x) for x in names)
     if len(names) != m:
         raise InputError(f"{len(names)} marker names for {m} markers")
+    dup = sorted({x for x in names if names.count(x) > 1})
+    if dup:
+        raise InputError(f"duplicate marker names: {', '.join(dup)}", hint="every marker needs its own name")
     if method in ("rigid", "pattern") and not segments:
         raise ConfigError(f"method '{method}' needs segments (clusters of markers on one segment)",
                           hint="pass --segments SEGMENTS.toml (docs/markers.md)")
