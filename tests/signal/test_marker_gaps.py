@@ -275,8 +275,8 @@ def _rmse_mm(a, b):
 
 def test_walk_trial_cut_gaps_filled_within_bounds():
     """gait2354 walk (60 Hz): gaps cut into markers of several segments, filled by auto with the gait2354
-    segments, compared with the withheld positions. Bounds (docs/markers.md, measured in
-    benchmarks/bench_gapfill.py): spline gaps of 10 frames within 10 mm RMSE, a 60-frame foot gap (rigid)
+    segments, compared with the withheld positions. Bounds (the errors measured here and in
+    benchmarks/bench_gapfill.py, with margin): spline gaps of 10 frames within 10 mm RMSE, a 60-frame foot gap (rigid)
     within 10 mm, a 60-frame thigh gap (pattern) within 50 mm, and PCA on a 60-frame gap within 10 mm."""
     table = read_trc(need(SHARED / "gait2354" / "subject01_walk1.trc"))
     names, rate, true = table.names, table.rate_hz, table.positions_m
