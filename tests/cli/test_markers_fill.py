@@ -121,3 +121,26 @@ def test_skipped_frame_numbers_become_gaps(tmp_path):
 
 def test_cli_method_names_match_the_library():
     assert cli_markers.METHODS == signal_markers.METHODS
+
+
+def test_c3d_in_trc_out_nothing_invented(tmp_path):
+    """opensim-core's walking5.c3d (250 Hz, 40 markers): every gap touches the trial's start or end, so no
+    method may fill any; the .trc written keeps every sample and every NaN, and the report lists each run."""
+    from imukin.io.markers import read_c3d
+    src = ROOT / "tests" / "data" / "markers" / "walking5.c3d"
+    c3d = read_c3d(src)
+    out, rep = tmp_path / "w.trc", tmp_path / "w.csv"
+    rc, stdout, err = run("markers", "fill", src, "-o", out, "--report", rep)
+    assert rc == 0, err
+    filled = read_trc(out)
+    assert filled.names == c3d.names and filled.n_frames == c3d.n_frames
+    np.testing.assert_array_equal(filled.missing, c3d.missing)
+    np.testing.assert_allclose(filled.positions_m[~c3d.missing], c3d.positions_m[~c3d.missing], atol=1e-6)
+    runs = []
+    for j in range(len(c3d.names)):
+        m = np.concatenate([[False], c3d.missing[:, j], [False]]).astype(int)
+        runs += [(c3d.names[j], int(a), int(b)) for a, b in zip(np.flatnonzero(np.diff(m) == 1),
+                                                               np.flatnonzero(np.diff(m) == -1))]
+    rows = rep.read_text().splitlines()[1:]
+    assert len(rows) == len(runs) and all(",unfilled," in r for r in rows)
+    assert f"gaps unfilled: {len(runs)} ({int(c3d.missing.sum())} marker-frames still missing)" in err
