@@ -244,6 +244,16 @@ def cmd_bench_robot(a):
                            as_json=a.json, progress=a.progress)
 
 
+def cmd_validate(a):
+    from imukin.cli.validate import run_validate
+    return run_validate(a)
+
+
+def cmd_bench_dual_imu(a):
+    from imukin.cli.validate import run_dual_imu
+    return run_dual_imu(a)
+
+
 def cmd_simulate(a):
     from imukin.simulate.cli_simulate import run_simulate
     from imukin.simulate.imu import SimulationSettings
@@ -420,6 +430,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-multi-joint", action="store_true", help="skip the multi-joint table (default: include it)")
     c.add_argument("--json", action="store_true", help=_JSON)
     c.set_defaults(func=cmd_bench_robot, progress_unit="trials")
+    from imukin.cli.validate import add_dual_imu, add_validate
+    c = bs.add_parser("dual-imu", help="the dual-IMU mechanical joints (1/2/3 DOF): IMU joint angles against "
+                                        "Vicon, through imukin validate's tables")
+    add_dual_imu(c)
+    c.set_defaults(func=cmd_bench_dual_imu)
+
+    c = sub.add_parser("validate", help="joint angles against a reference (.mot/.sto/.csv): lag, offset, RMSE, "
+                                        "bias, r, R², Bland–Altman; tables and plots")
+    add_validate(c)
+    c.set_defaults(func=cmd_validate)
 
     c = sub.add_parser("demo", help="simulate a subject and run the whole pipeline on it")
     c.add_argument("-o", "--output", default="imukin-demo", metavar="DIR", help="output folder (default: %(default)s)")
