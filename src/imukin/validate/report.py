@@ -18,7 +18,7 @@ from imukin.io.files import atomic_write, atomic_write_text, check_outputs, outp
 from imukin.validate.compare import ComparisonResult
 
 __all__ = ["TrialComparison", "COLUMNS", "rows", "csv_text", "markdown_text", "json_text", "plot_overlay",
-           "plot_bland_altman", "comparison_outputs", "write_comparison", "multi_table", "multi_markdown",
+           "plot_bland_altman", "comparison_outputs", "write_comparison", "write_comparison_files", "multi_table", "multi_markdown",
            "multi_csv", "write_multi", "safe_name", "json_ready"]
 
 #: columns of the per-coordinate table: (key in CoordinateStats, header; "{u}" is the coordinate's unit)
@@ -161,7 +161,11 @@ def comparison_outputs(result: ComparisonResult, out_dir: Path, *, plots: bool =
     return paths
 
 
-def _write_one(result: ComparisonResult, out_dir: Path, overwrite: bool, plots: bool, title=None) -> list[Path]:
+def write_comparison_files(result: ComparisonResult, out_dir, *, overwrite: bool = False, plots: bool = True,
+                           title: str | None = None) -> list[Path]:
+    """The files of :func:`comparison_outputs`, without the check first: for callers that check a larger
+    output list themselves (:func:`imukin.io.files.check_outputs`) and write inside their own output group."""
+    out_dir = Path(out_dir)
     paths = comparison_outputs(result, out_dir, plots=plots)
     atomic_write_text(paths[0], csv_text(result), overwrite=overwrite)
     atomic_write_text(paths[1], json_text(result), overwrite=overwrite)
@@ -179,7 +183,7 @@ def write_comparison(result: ComparisonResult, out_dir, *, overwrite: bool = Fal
     all checked first (nothing is written when one exists, unless ``overwrite``), all appear together."""
     paths = check_outputs(comparison_outputs(result, Path(out_dir), plots=plots), overwrite=overwrite)
     with output_group():
-        _write_one(result, Path(out_dir), overwrite, plots, title)
+        write_comparison_files(result, Path(out_dir), overwrite=overwrite, plots=plots, title=title)
     return paths
 
 
@@ -285,7 +289,7 @@ def write_multi(trials: list[TrialComparison], out_dir, *, overwrite: bool = Fal
     table = multi_table(trials)
     with output_group():
         for tc, d in zip(trials, dirs):
-            _write_one(tc.result, d, overwrite, plots, title=f"Validation: {tc.label}")
+            write_comparison_files(tc.result, d, overwrite=overwrite, plots=plots, title=f"Validation: {tc.label}")
         atomic_write_text(out_dir / "table.csv", multi_csv(table), overwrite=overwrite)
         atomic_write_text(out_dir / "table.json", json.dumps(json_ready(table), indent=1) + "\n", overwrite=overwrite)
         atomic_write_text(out_dir / "table.md", multi_markdown(table), overwrite=overwrite)
