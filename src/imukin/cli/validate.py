@@ -24,7 +24,7 @@ def add_validate(c) -> None:
     c.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
     c.add_argument("--pairs", metavar="PAIRS.toml",
                    help="the pairs from a TOML file: [[pair]] tables with test, reference, subject and optional "
-                        "trial (paths relative to the TOML file's folder); instead of TEST REFERENCE")
+                        "trial (paths relative to the TOML file's folder); instead of TEST REFERENCE (default: none)")
     c.add_argument("--labels", nargs="+", metavar="SUBJECT[/TRIAL]",
                    help="one label per pair (default: the test file's name)")
     c.add_argument("--coords", nargs="+", metavar="NAME",

@@ -8,11 +8,11 @@ tool), aligns them in time and returns a :class:`ComparisonResult`:
   ``inDegrees=no`` is converted. With a model, OpenSim's rule holds: coupled coordinates
   (``knee_angle_r_beta``) are stored in radians even in an ``inDegrees=yes`` file.
 - **Time.** ``sync="xcorr"`` estimates the lag of the test behind the reference from the angle signals
-  (Pearson correlation at every whole-sample lag on a grid at the faster table's rate, averaged over the
-  common coordinates, each weighted equally; the best lag refined to sub-sample precision by a parabola
-  through the peak and then by maximising the same correlation with the test linearly interpolated at
-  continuous lags within one sample). A lag beyond ``max_lag_s`` is refused. ``sync="none"`` takes the
-  two clocks as one.
+  (both tables linearly interpolated onto grids of one rate, four times the faster table's; the Pearson
+  correlation at every whole-sample lag with an overlap of at least half the shorter table, averaged over
+  the common coordinates, each weighted equally; the best lag refined to sub-sample precision by the
+  vertex of the parabola through the peak and its neighbours). A best lag beyond ``max_lag_s`` is refused
+  (the message gives the best lag within the limit too). ``sync="none"`` takes the two clocks as one.
 - **Common times.** The reference's own time stamps inside the overlap of the two (after the lag); the
   test is linearly interpolated onto them. A value next to a NaN stays NaN (gaps are never bridged).
 - **Offsets.** ``offset="static"`` subtracts from the test, per coordinate, the mean difference over
@@ -53,6 +53,10 @@ DEFAULT_MAX_LAG_S = 2.0
 DEFAULT_STATIC_S = 1.0
 #: a lag is only considered where the overlap holds at least this fraction of the shorter signal
 MIN_OVERLAP_FRACTION = 0.5
+#: the lag search runs on a grid this many times faster than the faster table (limits the parabola's bias)...
+XCORR_UPSAMPLE = 4
+#: ... unless that grid would have more samples than this over the two tables' span
+XCORR_MAX_GRID = 400_000
 #: the 95 % limits of agreement: bias ± LOA_Z · SD
 LOA_Z = 1.96
 _TRANSLATION_SUFFIXES = ("_tx", "_ty", "_tz")
@@ -296,28 +300,15 @@ def _lag_correlation(a: np.ndarray, b: np.ndarray):
     return shifts, r, n
 
 
-def _mean_r_at(lag_s, t_test, x_test, t_ref, x_ref) -> float:
-    """Mean over coordinates of Pearson r between the test shifted by lag_s and the reference."""
-    xi = _interp(t_test - lag_s, x_test, t_ref)
-    rs = []
-    for k in range(x_ref.shape[1]):
-        ok = np.isfinite(xi[:, k]) & np.isfinite(x_ref[:, k])
-        if ok.sum() < 3:
-            continue
-        a, b = xi[ok, k], x_ref[ok, k]
-        if np.std(a) == 0 or np.std(b) == 0:
-            continue
-        rs.append(np.corrcoef(a, b)[0, 1])
-    return float(np.mean(rs)) if rs else np.nan
-
-
 def estimate_lag(t_test, x_test, t_ref, x_ref, *, max_lag_s: float = DEFAULT_MAX_LAG_S,
                  names=None, test_name: str = "test", reference_name: str = "reference") -> tuple[float, float]:
     """(lag_s, mean r): how far the test lags the reference, test(t) = reference(t - lag_s).
 
     t_* (N,) [s], x_* (N, K), same K columns in the same order. Raises InputError when the best lag is
     beyond ``max_lag_s`` or no lag has a usable overlap (see the module docs for the method)."""
+    span = max(t_test[-1], t_ref[-1]) - min(t_test[0], t_ref[0])
     fs = max(_rate(t_test), _rate(t_ref))
+    fs = min(XCORR_UPSAMPLE * fs, max(fs, XCORR_MAX_GRID / max(span, 1e-9)))
     k0a, k0b = math.ceil(t_test[0] * fs - 1e-9), math.ceil(t_ref[0] * fs - 1e-9)
     ga = np.arange(k0a, math.floor(t_test[-1] * fs + 1e-9) + 1) / fs
     gb = np.arange(k0b, math.floor(t_ref[-1] * fs + 1e-9) + 1) / fs
@@ -346,24 +337,19 @@ def estimate_lag(t_test, x_test, t_ref, x_ref, *, max_lag_s: float = DEFAULT_MAX
                          f"(correlation {mean_r[m]:.3f}), beyond the limit of ±{max_lag_s:g} s{alt}",
                          hint="check that the files are the same trial; raise --max-lag, or align the clocks "
                               "and pass --sync none")
-    # parabola through the peak and its neighbours, then the continuous maximum within one sample
-    delta = 0.0
+    # sub-sample: the vertex of the parabola through the peak and its two neighbours
+    delta, peak = 0.0, float(mean_r[m])
     if 0 < m < mean_r.size - 1 and np.isfinite(mean_r[m - 1:m + 2]).all():
         y0, y1, y2 = mean_r[m - 1], mean_r[m], mean_r[m + 1]
         den = y0 - 2 * y1 + y2
         if den < 0:
             delta = float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
-    lag0 = (lags[m] + delta) / fs
-    from scipy.optimize import minimize_scalar
-    res = minimize_scalar(lambda L: -_mean_r_at(L, t_test, x_test, t_ref, x_ref),
-                          bounds=(lag0 - 1.0 / fs, lag0 + 1.0 / fs), method="bounded",
-                          options={"xatol": 1e-7})
-    lag = float(res.x) if np.isfinite(res.fun) and -res.fun >= _mean_r_at(lag0, t_test, x_test, t_ref, x_ref) \
-        else lag0
+            peak = float(y1 - 0.25 * (y0 - y2) * delta)
+    lag = (lags[m] + delta) / fs
     if abs(lag) > max_lag_s:
         raise InputError(f"the test ({test_name}) lags the reference ({reference_name}) by {lag:+.4f} s, "
                          f"beyond the limit of ±{max_lag_s:g} s", hint="raise --max-lag or pass --sync none")
-    return lag, _mean_r_at(lag, t_test, x_test, t_ref, x_ref)
+    return float(lag), peak
 
 
 def coordinate_stats(test: np.ndarray, reference: np.ndarray, *, name: str = "q", unit: str = "deg",
