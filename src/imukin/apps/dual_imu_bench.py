@@ -85,7 +85,7 @@ def load_trial(path) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndar
                          hint="name the trials data_<1|2|3>D_<k>.mat, as in dfjimu")
     try:
         d = sio.loadmat(path, squeeze_me=True, struct_as_record=False)["data"]
-    except (KeyError, ValueError, OSError, NotImplementedError) as exc:
+    except Exception as exc:   # scipy's MatReadError, a missing 'data' key, a truncated or foreign file
         raise InputError(f"not a dfjimu trial (.mat with a 'data' struct): {exc}", path=path) from None
     for f in ("rate", "sensorData", "ref"):
         if not hasattr(d, f):
