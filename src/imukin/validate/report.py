@@ -23,7 +23,7 @@ __all__ = ["TrialComparison", "COLUMNS", "rows", "csv_text", "markdown_text", "j
 
 #: columns of the per-coordinate table: (key in CoordinateStats, header; "{u}" is the coordinate's unit)
 COLUMNS = (("name", "coordinate"), ("unit", "unit"), ("n_frames", "frames"), ("n_nan_dropped", "NaN frames dropped"),
-           ("rmse", "RMSE"), ("bias", "bias (mean error)"), ("max_abs", "max |error|"), ("pearson_r", "r"),
+           ("rmse", "RMSE"), ("bias", "bias (mean error)"), ("max_abs", "max abs error"), ("pearson_r", "r"),
            ("r2", "R²"), ("rom_test", "ROM test"), ("rom_reference", "ROM reference"), ("sd_diff", "SD of error"),
            ("loa_low", "LoA low"), ("loa_high", "LoA high"), ("offset_removed", "offset removed"))
 
