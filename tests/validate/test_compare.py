@@ -17,7 +17,7 @@ from scipy.stats import pearsonr
 from imukin.cli.main import is_progress_line, main
 from imukin.errors import InputError
 from imukin.io import MotionTable, read_mot, write_mot
-from imukin.validate.compare import compare, read_angle_table
+from imukin.validate.agreement import compare, read_angle_table
 from tests.conftest import SHARED, need
 
 RUNNING = SHARED / "gait_kinematics" / "hamner_subject02_running_ik.mot"

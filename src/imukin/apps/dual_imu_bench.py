@@ -42,7 +42,7 @@ from imukin.io import MotionTable
 from imukin.io.files import atomic_write_text, check_outputs, output_group
 from imukin.io.storage import MotWriter
 from imukin.rotation import quat_conj, quat_mul, quat_to_matrix
-from imukin.validate.compare import ComparisonResult, compare
+from imukin.validate.agreement import ComparisonResult, compare
 from imukin.validate.report import comparison_outputs, json_ready, write_comparison_files
 
 __all__ = ["DualImuSettings", "DualImuTrial", "load_trial", "joint_frame", "joint_angles", "run_trial",

@@ -1,4 +1,4 @@
-"""``imukin validate`` and ``imukin bench dual-imu``: the command-line side of :mod:`imukin.validate.compare`
+"""``imukin validate`` and ``imukin bench dual-imu``: the command-line side of :func:`imukin.validate.compare`
 and :mod:`imukin.apps.dual_imu_bench`.
 
 :func:`add_validate` / :func:`add_dual_imu` fill the sub-parsers that :mod:`imukin.cli.main` creates; the
@@ -124,7 +124,7 @@ def _pairs_from_args(a):
 
 
 def run_validate(a) -> list[str]:
-    from imukin.validate.compare import compare
+    from imukin.validate.agreement import compare
     from imukin.validate.report import TrialComparison, json_text, multi_table, write_comparison, write_multi
     pairs = _pairs_from_args(a)
     model = None

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from imukin.io.files import atomic_write, atomic_write_text, check_outputs, output_group
-from imukin.validate.compare import ComparisonResult
+from imukin.validate.agreement import ComparisonResult
 
 __all__ = ["TrialComparison", "COLUMNS", "rows", "csv_text", "markdown_text", "json_text", "plot_overlay",
            "plot_bland_altman", "comparison_outputs", "write_comparison", "write_comparison_files", "multi_table", "multi_markdown",
@@ -156,8 +156,13 @@ def comparison_outputs(result: ComparisonResult, out_dir: Path, *, plots: bool =
     out_dir = Path(out_dir)
     paths = [out_dir / "comparison.csv", out_dir / "comparison.json", out_dir / "comparison.md"]
     if plots:
+        used: set[str] = set()
         for c in result.coordinates:
-            paths += [out_dir / f"overlay_{safe_name(c.name)}.png", out_dir / f"bland_altman_{safe_name(c.name)}.png"]
+            stem = safe_name(c.name)
+            while stem in used:   # 'a/b' and 'a_b' must not share a file
+                stem += "_"
+            used.add(stem)
+            paths += [out_dir / f"overlay_{stem}.png", out_dir / f"bland_altman_{stem}.png"]
     return paths
 
 

@@ -1,6 +1,6 @@
-"""Joint angles against a reference: time alignment, offsets and per-coordinate agreement statistics.
+"""Agreement of joint angles with a reference: time alignment, offsets and per-coordinate statistics.
 
-:func:`compare` takes two joint-angle tables (imukin's ``.mot`` against marker IK, encoders or another
+:func:`compare` (also ``imukin.validate.compare``) takes two joint-angle tables (imukin's ``.mot`` against marker IK, encoders or another
 tool), aligns them in time and returns a :class:`ComparisonResult`:
 
 - **Units.** Rotational coordinates are compared in degrees, translations (names ending ``_tx``/``_ty``/
@@ -56,7 +56,7 @@ MIN_OVERLAP_FRACTION = 0.5
 #: the lag search runs on a grid this many times faster than the faster table (limits the parabola's bias)...
 XCORR_UPSAMPLE = 4
 #: ... unless that grid would have more samples than this over the two tables' span
-XCORR_MAX_GRID = 400_000
+XCORR_MAX_GRID = 200_000
 #: the 95 % limits of agreement: bias ± LOA_Z · SD
 LOA_Z = 1.96
 _TRANSLATION_SUFFIXES = ("_tx", "_ty", "_tz")
@@ -280,22 +280,39 @@ def _lag_correlation(a: np.ndarray, b: np.ndarray):
     """Pearson r of a (Na, K) against b (Nb, K) at every shift s (a[j + s] paired with b[j]), NaN-aware.
 
     Returns (shifts (Na+Nb-1,), r (Na+Nb-1, K), n (Na+Nb-1, K) pairs)."""
-    from scipy.signal import fftconvolve
+    from scipy import fft   # scipy.fft, not scipy.signal: the latter takes seconds to import
 
-    def corr(x, y):  # c[m] = sum_j x[j + s] y[j], s = m - (Nb - 1)
-        return fftconvolve(x, y[::-1], mode="full", axes=0)
+    m_out = a.shape[0] + b.shape[0] - 1
+    size = fft.next_fast_len(m_out, real=True)
 
-    ma, mb = np.isfinite(a).astype(float), np.isfinite(b).astype(float)
-    a0 = np.where(ma > 0, a - np.nanmean(a, axis=0), 0.0)   # centred first: sums of squares stay well scaled
-    b0 = np.where(mb > 0, b - np.nanmean(b, axis=0), 0.0)
-    n = np.rint(corr(ma, mb))
-    sx, sy, sxy = corr(a0, mb), corr(ma, b0), corr(a0, b0)
-    sxx, syy = corr(a0 * a0, mb), corr(ma, b0 * b0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vx = n * sxx - sx * sx
-        vy = n * syy - sy * sy
-        r = (n * sxy - sx * sy) / np.sqrt(vx * vy)
-    r[(n < 3) | ~(vx > 1e-12 * np.maximum(n * sxx, 1e-300)) | ~(vy > 1e-12 * np.maximum(n * syy, 1e-300))] = np.nan
+    def spec(x, reverse=False):
+        return fft.rfft(x[::-1] if reverse else x, size)
+
+    def corr(fx, fy):  # from spectra: c[m] = sum_j x[j + s] y[j], s = m - (Nb - 1)
+        return fft.irfft(fx * fy, size)[:m_out]
+
+    r, n = np.full((m_out, a.shape[1]), np.nan), np.zeros((m_out, a.shape[1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN column: its r stays NaN
+        mean_a, mean_b = np.nanmean(a, axis=0), np.nanmean(b, axis=0)
+    for k in range(a.shape[1]):   # one column at a time: memory O(N), not O(N K)
+        ma, mb = np.isfinite(a[:, k]).astype(float), np.isfinite(b[:, k]).astype(float)
+        if not (ma.any() and mb.any()):
+            continue
+        a0 = np.where(ma > 0, a[:, k] - mean_a[k], 0.0)   # centred first: sums of squares stay well scaled
+        b0 = np.where(mb > 0, b[:, k] - mean_b[k], 0.0)
+        fma, fa0, faa = spec(ma), spec(a0), spec(a0 * a0)
+        fmb, fb0, fbb = spec(mb, True), spec(b0, True), spec(b0 * b0, True)
+        nk = np.rint(corr(fma, fmb))
+        sx, sy, sxy = corr(fa0, fmb), corr(fma, fb0), corr(fa0, fb0)
+        sxx, syy = corr(faa, fmb), corr(fma, fbb)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            vx = nk * sxx - sx * sx
+            vy = nk * syy - sy * sy
+            rk = (nk * sxy - sx * sy) / np.sqrt(vx * vy)
+        rk[(nk < 3) | ~(vx > 1e-12 * np.maximum(nk * sxx, 1e-300)) | ~(vy > 1e-12 * np.maximum(nk * syy, 1e-300))] \
+            = np.nan
+        r[:, k], n[:, k] = rk, nk
     shifts = np.arange(-(b.shape[0] - 1), a.shape[0])
     return shifts, r, n
 
