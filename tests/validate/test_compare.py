@@ -283,3 +283,40 @@ def test_cli_pairs_file_errors(tmp_path, capsys):
     rc = main(["validate", str(tmp_path / "a.mot"), "-o", str(tmp_path / "o")])
     _one_error_line(rc, capsys.readouterr().err, "they go in pairs")
     assert not (tmp_path / "o").exists()
+
+
+def test_model_decides_units_as_opensim_does(tmp_path):
+    """OpenSim's own .mot (inDegrees=yes, the coupled knee_angle_*_beta left in radians) against the same angles
+    written in radians (inDegrees=no): with the model every coordinate agrees; by name alone the coupled ones
+    cannot be told apart, which is why --model exists."""
+    from imukin.model import load_osim
+    from tests.conftest import REFERENCE
+    model = load_osim(need(REFERENCE / "Rajagopal_2015_calibrated.osim"))
+    ref = read_mot(need(REFERENCE / "ik_full.mot"))
+    kind = {c.name: c.opensim_motion_type for c in model.coordinates}
+    rad = ref.values.copy()
+    for k, c in enumerate(ref.labels):
+        if kind.get(c) == "rotational":
+            rad[:, k] = np.radians(rad[:, k])
+    write_mot(MotionTable(ref.time_s, ref.labels, rad, False, {}, "rad"), tmp_path / "rad.mot")
+    res = compare(tmp_path / "rad.mot", ref, sync="none", model=model)
+    worst = max(abs(s.max_abs) for s in res.coordinates if s.n_frames)
+    assert worst < 1e-9 and res.stats("knee_angle_r_beta").unit == "deg" and res.stats("pelvis_tx").unit == "m"
+    by_name = compare(tmp_path / "rad.mot", ref, sync="none")
+    assert by_name.stats("knee_angle_r").max_abs < 1e-9 and by_name.stats("knee_angle_r_beta").max_abs > 1.0
+
+
+def test_settings_that_cannot_apply_are_refused(pair):
+    test, ref = pair
+    with pytest.raises(InputError, match="static window is given but the offset mode is not 'static'"):
+        compare(test, ref, static_window=(0, 1))
+    with pytest.raises(InputError, match="holds no common frame"):
+        compare(test, ref, offset="static", static_window=(50, 60))
+    with pytest.raises(InputError, match="sync 'xcor' is not one of xcorr, none"):
+        compare(test, ref, sync="xcor")
+
+
+def test_an_orientation_table_is_not_taken_for_angles():
+    from tests.conftest import ORIENT
+    with pytest.raises(InputError, match="not of joint angles"):
+        read_angle_table(need(ORIENT))
