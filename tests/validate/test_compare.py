@@ -55,7 +55,7 @@ def test_statistics_by_hand():
     assert s.unit == "deg" and s.n_frames == 4 and s.n_nan_dropped == 0
     assert s.rmse == pytest.approx(math.sqrt(6 / 4), abs=1e-14)
     assert s.bias == pytest.approx(0.5, abs=1e-14)
-    assert s.max_abs == pytest.approx(2.0, abs=1e-14)
+    assert s.max_abs == pytest.approx(2.0, abs=1e-14) and s.time_of_max_s == 3.0
     assert s.sd_diff == pytest.approx(math.sqrt(5 / 3), abs=1e-14)          # deviations -.5 .5 -1.5 1.5
     assert s.loa_low == pytest.approx(0.5 - 1.96 * math.sqrt(5 / 3), abs=1e-14)
     assert s.loa_high == pytest.approx(0.5 + 1.96 * math.sqrt(5 / 3), abs=1e-14)

@@ -68,7 +68,8 @@ class CoordinateStats:
 
     n_frames: frames compared (both finite); n_nan_dropped: common frames dropped for a NaN in either;
     bias: mean of test - reference (= the Bland–Altman bias); sd_diff: SD of the differences (ddof 1);
-    loa_low/loa_high: bias ∓ 1.96 sd_diff; offset_removed: subtracted from the test before all of these.
+    loa_low/loa_high: bias - 1.96 sd_diff and bias + 1.96 sd_diff; offset_removed: subtracted from the test
+    before all of these; time_of_max_s: where the largest |error| is (reference clock; NaN without times).
     """
 
     name: str
@@ -86,13 +87,15 @@ class CoordinateStats:
     loa_low: float
     loa_high: float
     offset_removed: float
+    time_of_max_s: float = float("nan")
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
     def summary(self) -> str:
         u = self.unit
-        return (f"{self.name}: RMSE {self.rmse:.3g} {u}, bias {self.bias:+.3g} {u}, max {self.max_abs:.3g} {u}, "
+        return (f"{self.name}: RMSE {self.rmse:.3g} {u}, bias {self.bias:+.3g} {u}, max {self.max_abs:.3g} {u}"
+                + (f" at {self.time_of_max_s:.3f} s" if math.isfinite(self.time_of_max_s) else "") + ", "
                 f"r {self.pearson_r:.3f}, R² {self.r2:.3f}, LoA [{self.loa_low:+.3g}, {self.loa_high:+.3g}] {u}, "
                 f"ROM {self.rom_test:.3g}/{self.rom_reference:.3g} {u} (test/ref), offset removed "
                 f"{self.offset_removed:+.3g} {u}, {self.n_frames} frames"
@@ -370,8 +373,9 @@ def estimate_lag(t_test, x_test, t_ref, x_ref, *, max_lag_s: float = DEFAULT_MAX
 
 
 def coordinate_stats(test: np.ndarray, reference: np.ndarray, *, name: str = "q", unit: str = "deg",
-                     offset_removed: float = 0.0) -> CoordinateStats:
-    """Statistics of test against reference (both (N,), same unit) over frames where both are finite."""
+                     offset_removed: float = 0.0, time_s=None) -> CoordinateStats:
+    """Statistics of test against reference (both (N,), same unit) over frames where both are finite;
+    time_s (N,) [s], optional, locates the largest error."""
     test, reference = np.asarray(test, float), np.asarray(reference, float)
     ok = np.isfinite(test) & np.isfinite(reference)
     x, y = test[ok], reference[ok]
@@ -387,9 +391,11 @@ def coordinate_stats(test: np.ndarray, reference: np.ndarray, *, name: str = "q"
     sx = float(np.sum((x - x.mean()) ** 2))
     r = float(np.sum((x - x.mean()) * (y - y.mean())) / math.sqrt(sx * ss_tot)) if sx > 0 and ss_tot > 0 else nan
     r2 = 1.0 - float(np.sum(e * e)) / ss_tot if ss_tot > 0 else nan
+    imax = int(np.argmax(np.abs(e)))
+    t_max = float(np.asarray(time_s, float)[ok][imax]) if time_s is not None else nan
     return CoordinateStats(name, unit, n, int(test.size - n), float(np.sqrt(np.mean(e * e))), bias,
-                           float(np.max(np.abs(e))), r, r2, float(np.ptp(x)), float(np.ptp(y)), sd,
-                           bias - LOA_Z * sd, bias + LOA_Z * sd, float(offset_removed))
+                           float(np.abs(e[imax])), r, r2, float(np.ptp(x)), float(np.ptp(y)), sd,
+                           bias - LOA_Z * sd, bias + LOA_Z * sd, float(offset_removed), t_max)
 
 
 # ------------------------------------------------------------------------------------------------ compare
@@ -496,7 +502,8 @@ def compare(test, reference, coords=None, *, sync: str = "xcorr", offset: str = 
         yt = yt - offsets
     stats = []
     for k, c in enumerate(names):
-        s = coordinate_stats(yt[:, k], yr[:, k], name=c, unit=units[k], offset_removed=float(offsets[k]))
+        s = coordinate_stats(yt[:, k], yr[:, k], name=c, unit=units[k], offset_removed=float(offsets[k]),
+                             time_s=time)
         if s.n_frames == 0:
             warnings.warn(f"coordinate '{c}': no common frame has both values finite; its statistics are NaN",
                           stacklevel=2)

@@ -25,7 +25,7 @@ __all__ = ["TrialComparison", "COLUMNS", "rows", "csv_text", "markdown_text", "j
 COLUMNS = (("name", "coordinate"), ("unit", "unit"), ("n_frames", "frames"), ("n_nan_dropped", "NaN frames dropped"),
            ("rmse", "RMSE"), ("bias", "bias (mean error)"), ("max_abs", "max abs error"), ("pearson_r", "r"),
            ("r2", "R²"), ("rom_test", "ROM test"), ("rom_reference", "ROM reference"), ("sd_diff", "SD of error"),
-           ("loa_low", "LoA low"), ("loa_high", "LoA high"), ("offset_removed", "offset removed"))
+           ("loa_low", "LoA low"), ("loa_high", "LoA high"), ("offset_removed", "offset removed"), ("time_of_max_s", "time of max [s]"))
 
 
 @dataclass(frozen=True)
