@@ -320,3 +320,12 @@ def test_an_orientation_table_is_not_taken_for_angles():
     from tests.conftest import ORIENT
     with pytest.raises(InputError, match="not of joint angles"):
         read_angle_table(need(ORIENT))
+
+
+def test_a_weak_lag_correlation_is_not_silent():
+    t = np.arange(0, 20, 0.01)
+    rng = np.random.default_rng(5)
+    a, b = table(t, {"q": rng.normal(size=t.size)}), table(t, {"q": rng.normal(size=t.size)})   # unrelated
+    with pytest.warns(UserWarning, match="the lag is unreliable"):
+        res = compare(a, b, max_lag_s=100.0)
+    assert any("unreliable" in n for n in res.notes)

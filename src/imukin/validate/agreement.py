@@ -57,6 +57,8 @@ MIN_OVERLAP_FRACTION = 0.5
 XCORR_UPSAMPLE = 4
 #: ... unless that grid would have more samples than this over the two tables' span
 XCORR_MAX_GRID = 200_000
+#: a best lag whose mean correlation is below this is reported with a warning (and in the notes)
+WEAK_LAG_CORRELATION = 0.5
 #: the 95 % limits of agreement: bias ± LOA_Z · SD
 LOA_Z = 1.96
 _TRANSLATION_SUFFIXES = ("_tx", "_ty", "_tz")
@@ -466,6 +468,11 @@ def compare(test, reference, coords=None, *, sync: str = "xcorr", offset: str = 
     if sync == "xcorr":
         lag, lag_r = estimate_lag(t_t, xt, t_r, xr, max_lag_s=float(max_lag_s), names=names,
                                   test_name=tname, reference_name=rname)
+        if not lag_r >= WEAK_LAG_CORRELATION:
+            msg = (f"xcorr: the best lag ({lag:+.3f} s) has a mean correlation of only {lag_r:.2f}: the lag is "
+                   "unreliable (different movements, or angles that barely move); check the pair or pass --sync none")
+            warnings.warn(f"{tname} vs {rname}: {msg}", stacklevel=2)
+            notes.append(msg)
     ts = t_t - lag
     lo, hi = max(ts[0], t_r[0]), min(ts[-1], t_r[-1])
     keep = (t_r >= lo - 1e-9) & (t_r <= hi + 1e-9)
