@@ -535,6 +535,19 @@ class MarkerIK:
                               valid, cost, its, [self.model.coordinates[i].name for i in self.free], held,
                               list(self.unobserved), at_limits, notes)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the numba kernels, on the model's own markers in its default pose, so that a timed
+        solve afterwards measures solving only."""
+        names = list(self.marker_weights)
+        P = self.model.marker_positions(np.repeat(self.q_start[None], 3, axis=0), names)
+        series = [t for _, t in self._qt if t.values is not None and len(t.values)]
+        t0 = max([float(np.asarray(t.time_s)[0]) for t in series] + [0.0])
+        t1 = min([float(np.asarray(t.time_s)[-1]) for t in series] + [t0 + 0.02])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self.solve(np.linspace(t0, max(t0, t1), 3), P, names)
+            self.streaming(marker_names=names, time_s=t0).update(P[0])
+
     def _at_limits(self, q: np.ndarray) -> dict[str, int]:
         out = {}
         for k, i in enumerate(self.free):
