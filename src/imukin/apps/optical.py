@@ -243,7 +243,6 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike) -> OpticalPlan:
 
         stages.append(Stage("scale", scale_inputs, {"mass_kg": gm.mass_kg}, outs, do_scale))
         ik_model_path = final_model
-        model_markers = None   # checked against the generic model's markers below
         generic = load_osim(gm.model_file)
         if gm.marker_set_file is not None:
             generic = load_marker_set(gm.marker_set_file, generic)
