@@ -254,6 +254,12 @@ def cmd_bench_dual_imu(a):
     return run_dual_imu(a)
 
 
+def cmd_bench_openaxes(a):
+    from imukin.apps.openaxes import run_openaxes
+    return run_openaxes(a.folder, a.output, as_json=a.json, overwrite=a.overwrite, plots=not a.no_plots,
+                        progress=a.progress)
+
+
 def cmd_simulate(a):
     from imukin.simulate.cli_simulate import run_simulate
     from imukin.simulate.imu import SimulationSettings
@@ -435,6 +441,16 @@ def build_parser() -> argparse.ArgumentParser:
                                         "Vicon, through imukin validate's tables")
     add_dual_imu(c)
     c.set_defaults(func=cmd_bench_dual_imu)
+
+    c = bs.add_parser("openaxes", help="the real UR5 robot arm of the OpenAXES dataset: hinge angle from two IMUs "
+                                       "against the encoders, per scenario (docs/validation.md)")
+    c.add_argument("folder", metavar="DIR", help="folder laid out like the dataset: groundtruth/robot-<scenario>/*.csv, "
+                                                 "synced_imu/<scenario>/*_adx.csv")
+    c.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    c.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    c.add_argument("--json", action="store_true", help=_JSON)
+    c.set_defaults(func=cmd_bench_openaxes, progress_unit="scenarios")
 
     c = sub.add_parser("validate", help="joint angles against a reference (.mot/.sto/.csv): lag, offset, RMSE, "
                                         "bias, r, R², Bland–Altman; tables and plots")
