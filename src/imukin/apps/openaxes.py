@@ -531,7 +531,8 @@ def run_openaxes(root: str | Path, output: str | Path, settings: OpenAxesSetting
             continue
         loaded.append((sc, sy))
     if not loaded:
-        raise InputError(f"no usable scenario among {len(names)} ({', '.join(names)})", path=root)
+        raise InputError(f"no usable scenario among {len(names)} ({', '.join(names)}; the reasons are in the "
+                         "warning lines above)", path=root)
     files = [out / sc.name / f for sc, _ in loaded for f in ("joint_angle.mot", "arm.osim")]
     if plots:
         files += [out / sc.name / "joint_angle.png" for sc, _ in loaded] + [out / "rmse.png"]
