@@ -73,7 +73,7 @@ _IMU_COLS = ("acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z")
 class OpenAxesSettings:
     """One set of settings for every scenario (docs/validation.md, "OpenAXES robot arm").
 
-    fusion: :func:`imukin.fusion.fuse` method, 6D; axis_min_rate_rad_s: samples used for the hinge axis;
+    fusion: :func:`imukin.fusion.fuse` method, 6D, with ``fusion_params`` (its parameters by name); axis_min_rate_rad_s: samples used for the hinge axis;
     axis_hint: the sensor-frame direction the hinge axis runs along on both IMUs (sign of the axis, see the
     module docstring); heading_window_s: averaging window of the relative heading; skip_s: start of the scored
     span [s]; sync: min_speed_r (Pearson r of |gyro| against the truth's angular speed, per IMU), pad_min_s
@@ -82,6 +82,7 @@ class OpenAxesSettings:
     """
 
     fusion: str = "imukin-offline"
+    fusion_params: dict = field(default_factory=dict)
     axis_min_rate_rad_s: float = 0.05
     axis_hint: tuple = (0.0, 0.0, -1.0)
     heading_window_s: float = 4.0
@@ -296,10 +297,29 @@ def truth_angle(q_radius: np.ndarray, q_carpus: np.ndarray) -> np.ndarray:
 
 
 def _angular_speed(q: np.ndarray, rate_hz: float) -> np.ndarray:
-    """|omega| [rad/s] (N,) from consecutive orientations (N, 4) (the first sample repeats the second)."""
-    d = quat_mul(quat_conj(q[:-1]), q[1:])
-    w = 2.0 * np.arctan2(np.linalg.norm(d[:, 1:], axis=1), np.abs(d[:, 0])) * rate_hz
-    return np.concatenate([w[:1], w])
+    """|omega| [rad/s] (N,) from orientations (N, 4): central differences (centred on each sample, so a lag
+    against the gyroscope is not biased by half a sample); the end samples repeat their neighbours."""
+    d = quat_mul(quat_conj(q[:-2]), q[2:])
+    w = np.arctan2(np.linalg.norm(d[:, 1:], axis=1), np.abs(d[:, 0])) * rate_hz   # 2 * half-angle / (2 dt)
+    return np.concatenate([w[:1], w, w[-1:]])
+
+
+def _lag_s(ref: np.ndarray, sig: np.ndarray, rate_hz: float, max_s: float = 0.5) -> float:
+    """Lag [s] of ``sig`` behind ``ref`` (> 0: ``sig`` late) maximising their correlation within +-max_s, to a
+    fraction of a sample (parabola through the peak); NaN when the recording is too short."""
+    m = int(max_s * rate_hz)
+    n = ref.size
+    if n <= 4 * m:
+        return float("nan")
+    core = ref[m:n - m]
+    cs = np.array([np.corrcoef(core, sig[m + k:n - m + k])[0, 1] for k in range(-m, m + 1)])
+    i = int(np.nanargmax(cs))
+    off = 0.0
+    if 0 < i < cs.size - 1:
+        y0, y1, y2 = cs[i - 1:i + 2]
+        den = y0 - 2 * y1 + y2
+        off = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return float((i - m + off) / rate_hz)
 
 
 # ------------------------------------------------------------------------------------------------ sync
@@ -327,13 +347,7 @@ def sync_quality(sc: Scenario, settings: OpenAxesSettings | None = None) -> Sync
             r[link], lag[link] = float("nan"), float("nan")
         else:
             r[link] = float(np.corrcoef(w_i, w_t)[0, 1])
-            m = int(0.5 * rate)
-            if w_t.size > 4 * m:
-                core = slice(m, w_t.size - m)
-                cs = [np.corrcoef(w_t[core], w_i[m + k:w_t.size - m + k])[0, 1] for k in range(-m, m + 1)]
-                lag[link] = float((int(np.nanargmax(cs)) - m) / rate)
-            else:
-                lag[link] = float("nan")
+            lag[link] = _lag_s(w_t, w_i, rate)
         if not (r[link] >= st.min_speed_r):
             why.append(f"{link} IMU: |gyro| against the truth's angular speed r = {r[link]:.3f} "
                        f"(< {st.min_speed_r:g})")
@@ -345,8 +359,8 @@ def sync_quality(sc: Scenario, settings: OpenAxesSettings | None = None) -> Sync
     usable = not why
     reason = "; ".join(why) if why else (
         "clocks agree: r = " + ", ".join(f"{k} {v:.3f}" for k, v in r.items())
-        + "; lag " + ", ".join(f"{k} {v * 1e3:+.0f} ms" for k, v in lag.items())
-        + "; padded " + ", ".join(f"{k} {v:.2f} s" for k, v in pad.items()) + " (at rest)")
+        + "; lag " + ", ".join(f"{k} {v * 1e3:+.1f} ms" for k, v in lag.items())
+        + "; padded " + ", ".join(f"{k} {v:.2f} s" for k, v in pad.items()) + ", none while the robot moves")
     return SyncQuality(usable, reason, r, lag, pad, padm)
 
 
@@ -440,7 +454,7 @@ def run_scenario(sc: Scenario, settings: OpenAxesSettings | None = None, sync: S
     rate = sc.rate_hz
     R, gyr = {}, {}
     for link in LINKS:
-        fr = fuse(sc.gyr[link], sc.acc[link], rate_hz=rate, method=st.fusion)
+        fr = fuse(sc.gyr[link], sc.acc[link], rate_hz=rate, method=st.fusion, **st.fusion_params)
         R[link] = quat_to_matrix(fr.quat)
         gyr[link] = sc.gyr[link] - (fr.bias if fr.bias is not None else 0.0)
     hint = np.asarray(st.axis_hint, float)
