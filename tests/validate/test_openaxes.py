@@ -251,3 +251,17 @@ def test_padding_in_motion_is_detected_on_a_doctored_copy(tmp_path):
     q = sync_quality(load_scenario(root, "circle-250"), OpenAxesSettings())
     assert not q.usable and "carpus IMU" in q.reason and "padded" in q.reason
     assert q.padded_moving_s["carpus"] > 1.5
+
+
+def test_imus_that_do_not_share_a_hinge_are_not_scored():
+    """The carpus gyroscope given a wobble about an axis across the hinge (0.3 rad/s at 0.2 Hz): the clocks still
+    agree, but the joint-axis residual (0.01 rad/s on the real data) exceeds its limit and the scenario is refused."""
+    from imukin.apps.openaxes import Scenario, run_scenario
+    sc = load_scenario(need(OA), "circle-250")
+    g = sc.gyr["carpus"].copy()
+    g[:, 0] += 0.3 * np.sin(2 * np.pi * 0.2 * sc.time_s)
+    bad = Scenario(sc.name, sc.time_s, sc.truth, sc.acc, {"radius": sc.gyr["radius"], "carpus": g})
+    assert sync_quality(bad).usable
+    r = run_scenario(bad)
+    assert not r.usable and r.stats is None and "do not turn about one hinge" in r.reason
+    assert run_scenario(sc).calibration["axis_residual_rad_s"] < 0.02

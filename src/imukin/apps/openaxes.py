@@ -78,7 +78,9 @@ class OpenAxesSettings:
     module docstring); heading_window_s: averaging window of the relative heading; skip_s: start of the scored
     span [s]; sync: min_speed_r (Pearson r of |gyro| against the truth's angular speed, per IMU), pad_min_s
     (identical consecutive rows counted as padding from this length), moving_rad_s (truth moving above this),
-    max_padded_moving_s (padding allowed while the robot moves), max_lag_s (lag of |gyro| against the truth).
+    max_padded_moving_s (padding allowed while the robot moves), max_lag_s (lag of |gyro| against the truth);
+    max_axis_residual_rad_s: RMS of the hinge-axis residual above which the two IMUs are taken not to move about
+    one hinge (the scenario is then not scored: its calibration would be meaningless).
     """
 
     fusion: str = "imukin-offline"
@@ -92,6 +94,7 @@ class OpenAxesSettings:
     moving_rad_s: float = 0.05
     max_padded_moving_s: float = 0.5
     max_lag_s: float = 0.04
+    max_axis_residual_rad_s: float = 0.05
 
 
 @dataclass
@@ -459,6 +462,10 @@ def run_scenario(sc: Scenario, settings: OpenAxesSettings | None = None, sync: S
         gyr[link] = sc.gyr[link] - (fr.bias if fr.bias is not None else 0.0)
     hint = np.asarray(st.axis_hint, float)
     ax = hinge_axes(gyr["radius"], gyr["carpus"], min_rate_rad_s=st.axis_min_rate_rad_s, hint1=hint, hint2=hint)
+    if ax.rms_rad_s > st.max_axis_residual_rad_s:
+        return ScenarioResult(sc.name, False, f"the two IMUs do not turn about one hinge: joint-axis residual "
+                              f"{ax.rms_rad_s:.3f} rad/s RMS (> {st.max_axis_residual_rad_s:g}); not scored",
+                              sync=sync, calibration={"axis_residual_rad_s": ax.rms_rad_s})
     delta = hinge_heading(matrix_to_quat(R["radius"]), matrix_to_quat(R["carpus"]), ax.j1, ax.j2, rate_hz=rate,
                           window_s=st.heading_window_s)
     R["carpus"] = _rz(delta) @ R["carpus"]           # carpus IMU in the radius IMU's earth frame
@@ -554,7 +561,10 @@ def run_openaxes(root: str | Path, output: str | Path, settings: OpenAxesSetting
     check_outputs(files, overwrite=overwrite)
     for k, (sc, sy) in enumerate(loaded):
         try:
-            results.append(run_scenario(sc, st, sy))
+            res = run_scenario(sc, st, sy)
+            if not res.usable:
+                warnings.warn(f"scenario {sc.name}: unusable: {res.reason}", stacklevel=2)
+            results.append(res)
         except ImukinError as e:
             msg = f"scenario {sc.name}: {e}"
             problems.append(msg)
