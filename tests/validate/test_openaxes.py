@@ -265,3 +265,20 @@ def test_imus_that_do_not_share_a_hinge_are_not_scored():
     r = run_scenario(bad)
     assert not r.usable and r.stats is None and "do not turn about one hinge" in r.reason
     assert run_scenario(sc).calibration["axis_residual_rad_s"] < 0.02
+
+
+def test_unreadable_inputs_name_file_and_line(tmp_path, capsys):
+    assert main(["bench", "openaxes", str(tmp_path), "-o", str(tmp_path / "out")]) == 2
+    assert "no scenario found" in capsys.readouterr().err
+    root = _mini(tmp_path)
+    p = root / "synced_imu" / "circle-250" / "radius_adx.csv"
+    L = p.read_text().splitlines()
+    L[7] = L[7].replace(L[7].split(",")[3], "x")
+    p.write_text("\n".join(L) + "\n")
+    with pytest.raises(InputError) as e:
+        load_scenario(root, "circle-250")
+    assert f"{p}:8:" in str(e.value) and "not a number" in str(e.value)
+    q = root / "groundtruth" / "robot-circle-250" / "carpus.csv"
+    q.write_text(q.read_text().replace("QUATERNION_3", "Q3", 1))
+    with pytest.raises(InputError, match="no column.*QUATERNION_3"):
+        load_scenario(root, "circle-250")
