@@ -45,7 +45,8 @@ def test_hinge_axes_recovers_known_axes():
     j = np.array([0.3, -0.5, 0.81])
     j /= np.linalg.norm(j)
     # segment 1 tumbles; segment 2 = segment 1 turned about j by a moving angle; sensors at fixed mountings
-    w1_seg = np.stack([np.sin(np.linspace(0, 9, n)), np.cos(np.linspace(0, 7, n)), 0.5 * np.sin(np.linspace(0, 5, n))], 1)
+    w1_seg = np.stack([np.sin(np.linspace(0, 9, n)), np.cos(np.linspace(0, 7, n)),
+                       0.5 * np.sin(np.linspace(0, 5, n))], 1)
     th_dot = 1.5 * np.cos(np.linspace(0, 20, n))
     th = np.cumsum(th_dot) / 100.0
     Rrel = Rotation.from_rotvec(th[:, None] * j)

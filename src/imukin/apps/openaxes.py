@@ -73,7 +73,8 @@ _IMU_COLS = ("acc_x", "acc_y", "acc_z", "gyr_x", "gyr_y", "gyr_z")
 class OpenAxesSettings:
     """One set of settings for every scenario (docs/validation.md, "OpenAXES robot arm").
 
-    fusion: :func:`imukin.fusion.fuse` method, 6D, with ``fusion_params`` (its parameters by name); axis_min_rate_rad_s: samples used for the hinge axis;
+    fusion: :func:`imukin.fusion.fuse` method, 6D, with ``fusion_params`` (its parameters by name);
+    axis_min_rate_rad_s: samples used for the hinge axis;
     axis_hint: the sensor-frame direction the hinge axis runs along on both IMUs (sign of the axis, see the
     module docstring); heading_window_s: averaging window of the relative heading; skip_s: start of the scored
     span [s]; sync: min_speed_r (Pearson r of |gyro| against the truth's angular speed, per IMU), pad_min_s
@@ -637,7 +638,8 @@ def run_openaxes(root: str | Path, output: str | Path, settings: OpenAxesSetting
         atomic_write_text(out / "scenarios.csv", "\n".join(sc_rows) + "\n", overwrite=overwrite)
         atomic_write_text(out / "table.md", "\n".join(md) + "\n", overwrite=overwrite)
         atomic_write_text(out / "table.csv", "\n".join(csv) + "\n", overwrite=overwrite)
-        atomic_write_text(out / "openaxes.json", json.dumps(_finite(result), indent=2, default=float), overwrite=overwrite)
+        atomic_write_text(out / "openaxes.json", json.dumps(_finite(result), indent=2, default=float),
+                          overwrite=overwrite)
         atomic_write_text(out / "summary.txt", "\n".join(lines) + "\n", overwrite=overwrite)
     if as_json:
         return [json.dumps(_finite(result), indent=2, default=float)]
