@@ -21,8 +21,8 @@ For every scenario, imukin's pipeline from the raw signals (6D):
    gravity in each link frame;
 4. orientation IK (:class:`imukin.ik.OrientationIK`) on the arm model of :func:`arm_osim` (radius free to
    rotate, carpus on a PinJoint about the radius link's x axis) with the calibrated IMU frames;
-5. the hinge coordinate ``radius_carpus`` against the truth's (:func:`truth_angle`), RMSE / bias / max after
-   the first ``settings.skip_s`` seconds.
+5. the hinge coordinate ``radius_carpus`` against the truth's (:func:`truth_angle`), RMSE / bias / max (and
+   r, R², limits of agreement) after the first ``settings.skip_s`` seconds, by :func:`imukin.validate.compare`.
 
 The one thing 6D data cannot tell: with the hinge horizontal (it is, on this arm), turning both IMUs' axis
 estimates around gives the mirror-image motion with identical gyroscope and inclination signals. Which way the
@@ -57,6 +57,7 @@ from imukin.io.table import MotionTable
 from imukin.model import load_osim
 from imukin.rotation import matrix_to_body_fixed_xyz, matrix_to_quat, quat_conj, quat_mul, quat_to_matrix
 from imukin.simulate.osim_xml import body, coordinate, fmt_vec, offset_frame, transform_axis
+from imukin.validate import compare
 
 __all__ = ["OpenAxesSettings", "Scenario", "SyncQuality", "ScenarioResult", "arm_osim", "truth_angle",
            "load_scenario", "find_scenarios", "sync_quality", "error_stats", "run_scenario", "run_openaxes",
@@ -430,14 +431,18 @@ def _load_model_text(text: str):
 
 # ------------------------------------------------------------------------------------------------ stats
 def error_stats(estimate_deg: np.ndarray, truth_deg: np.ndarray, time_s: np.ndarray, skip_s: float) -> dict:
-    """RMSE, bias (mean of estimate - truth) and max |error| [deg] over ``time_s >= skip_s``; n_scored.
-    (Kept to these three so it can give way to ``imukin.validate.compare`` once that lands.)"""
-    k = (time_s >= skip_s) & np.isfinite(estimate_deg) & np.isfinite(truth_deg)
-    e = estimate_deg[k] - truth_deg[k]
-    if e.size == 0:
+    """RMSE, bias (mean of estimate - truth), max |error| [deg], Pearson r, R² and the Bland-Altman limits of
+    agreement over ``time_s >= skip_s``, by :func:`imukin.validate.compare` (same clock: no lag, no offset
+    removed); n_scored: frames compared."""
+    k = time_s >= skip_s
+    if np.count_nonzero(k) < 2:
         raise InputError(f"nothing to score after {skip_s:g} s")
-    return {"rmse_deg": float(np.sqrt(np.mean(e ** 2))), "bias_deg": float(np.mean(e)),
-            "max_deg": float(np.max(np.abs(e))), "n_scored": int(e.size)}
+    est = MotionTable(time_s[k], [COORD], estimate_deg[k, None], in_degrees=True, name="imukin")
+    ref = MotionTable(time_s[k], [COORD], truth_deg[k, None], in_degrees=True, name="encoders")
+    c = compare(est, ref, sync="none", offset="none").stats(COORD)
+    return {"rmse_deg": float(c.rmse), "bias_deg": float(c.bias), "max_deg": float(c.max_abs),
+            "time_of_max_s": float(c.time_of_max_s), "pearson_r": float(c.pearson_r), "r2": float(c.r2),
+            "loa_deg": [float(c.loa_low), float(c.loa_high)], "n_scored": int(c.n_frames)}
 
 
 # ------------------------------------------------------------------------------------------------ pipeline
