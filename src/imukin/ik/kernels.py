@@ -271,6 +271,40 @@ def _chol_solve(A, b, x):
 
 
 @njit(cache=True)
+def lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act):
+    """One bounded Levenberg-Marquardt step, shared by orientation and marker IK.
+
+    Solves (H + lam diag(H)) dx = -g over the free set: coordinates in ``hold`` and those at a bound
+    with the gradient pushing outwards (the active set) stay put; xn = clip(x + dx, lb, ub).
+    Raises the damping until the system is positive definite. Returns (lam, step = max |xn - x|),
+    step = -1 when the damping ran away (no descent direction).
+    """
+    nf = x.shape[0]
+    for k in range(nf):
+        act[k] = hold[k] or (x[k] <= lb[k] and g[k] > 0.0) or (x[k] >= ub[k] and g[k] < 0.0)
+    while True:
+        for k in range(nf):
+            for l in range(nf):
+                if act[k] or act[l]:
+                    A[k, l] = 1.0 if k == l else 0.0
+                else:
+                    A[k, l] = H[k, l]
+            if not act[k]:
+                A[k, k] += lam * H[k, k] + 1e-14
+            rhs[k] = 0.0 if act[k] else -g[k]
+        if _chol_solve(A, rhs, dx):
+            break
+        lam = max(lam * 10.0, 1e-10)
+        if lam > 1e12:
+            return lam, -1.0
+    step = 0.0
+    for k in range(nf):
+        xn[k] = min(max(x[k] + dx[k], lb[k]), ub[k])
+        step = max(step, abs(xn[k] - x[k]))
+    return lam, step
+
+
+@njit(cache=True)
 def solve_frame(q, free, lb, ub, Rm, valid, w, sens_node, sens_ops, active, node_parent, node_op0, node_op1,
                 op_kind, op_axis, op_R, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig,
                 cp_dep, cp_ind, cp_fn, cp_scale, max_iter, tol, ang_out):
@@ -302,31 +336,14 @@ def solve_frame(q, free, lb, ub, Rm, valid, w, sens_node, sens_ops, active, node
     dx = np.empty(nf)
     xn = np.empty(nf)
     act = np.zeros(nf, dtype=np.bool_)
+    hold = np.zeros(nf, dtype=np.bool_)
     it = 0
     while it < max_iter:
         it += 1
+        lam, step = lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act)
+        if step < 0.0:
+            return cost, it
         for k in range(nf):
-            act[k] = (x[k] <= lb[k] and g[k] > 0.0) or (x[k] >= ub[k] and g[k] < 0.0)
-        ok = False
-        while not ok:
-            for k in range(nf):
-                for l in range(nf):
-                    if act[k] or act[l]:
-                        A[k, l] = 1.0 if k == l else 0.0
-                    else:
-                        A[k, l] = H[k, l]
-                if not act[k]:
-                    A[k, k] += lam * H[k, k] + 1e-14
-                rhs[k] = 0.0 if act[k] else -g[k]
-            ok = _chol_solve(A, rhs, dx)
-            if not ok:
-                lam = max(lam * 10.0, 1e-10)
-                if lam > 1e12:
-                    return cost, it
-        step = 0.0
-        for k in range(nf):
-            xn[k] = min(max(x[k] + dx[k], lb[k]), ub[k])
-            step = max(step, abs(xn[k] - x[k]))
             q[free[k]] = xn[k]
         cn, _ = _evaluate(q, free, Rm, valid, w, sens_node, sens_ops, active, node_parent, node_op0, node_op1,
                           op_kind, op_axis, op_R, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs,

@@ -1,0 +1,294 @@
+"""numba kernels of marker IK (OpenSim's InverseKinematicsTool problem).
+
+Per frame, over the free coordinates x (q = q(x) through the couplers when constraints are strict):
+
+    C(q) = sum_i w_i |p_i(q) - o_i|^2 / (2 sum_i w_i)        markers present on the frame (Simbody Markers goal)
+         + sum_j v_j (q_j - t_j)^2 / 2                       coordinate tasks (Simbody QValue goals)
+         + c sum_k (q_dep,k - s_k f_k(q_ind,k))^2 / 2        couplers, only when constraint_weight c is finite
+
+solved by the bounded Levenberg-Marquardt core of :mod:`imukin.ik.kernels` (``lm_step``) on the
+Gauss-Newton normal equations: the marker Jacobian is exact (joint axes crossed with the lever arm to
+the marker, translation axes, both through the joint functions' slopes and the couplers).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from imukin.ik.kernels import OP_FIXED, OP_ROT, OP_TRANS, apply_couplers, fn_eval, lm_step, _axis_rot, _matmul3, _copy33
+
+
+@njit(cache=True)
+def poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn,
+          fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn):
+    """Ground poses (Rg[n], pg[n]) of the active nodes; per ROT/TRANS op its ground axis, the ground point
+    it acts at and f'(q)."""
+    Rt = np.empty((3, 3))
+    Rr = np.empty((3, 3))
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    for a in range(active.shape[0]):
+        n = active[a]
+        p = node_parent[n]
+        for i in range(3):
+            t[i] = 0.0 if p < 0 else pg[p, i]
+            for j in range(3):
+                R[i, j] = (1.0 if i == j else 0.0) if p < 0 else Rg[p, i, j]
+        for o in range(node_op0[n], node_op1[n]):
+            k = op_kind[o]
+            if k == OP_FIXED:
+                for i in range(3):
+                    t[i] += R[i, 0] * op_p[o, 0] + R[i, 1] * op_p[o, 1] + R[i, 2] * op_p[o, 2]
+                _matmul3(R, op_R[o], Rt)
+                _copy33(Rt, R)
+            else:
+                v, d = fn_eval(op_fn[o], q[op_coord[o]], fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+                for i in range(3):
+                    axG[o, i] = R[i, 0] * op_axis[o, 0] + R[i, 1] * op_axis[o, 1] + R[i, 2] * op_axis[o, 2]
+                    orgG[o, i] = t[i]
+                dfn[o] = d
+                if k == OP_ROT:
+                    _axis_rot(op_axis[o], v, Rr)
+                    _matmul3(R, Rr, Rt)
+                    _copy33(Rt, R)
+                else:
+                    for i in range(3):
+                        t[i] += axG[o, i] * v
+        _copy33(R, Rg[n])
+        for i in range(3):
+            pg[n, i] = t[i]
+
+
+@njit(cache=True)
+def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active,
+             node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp,
+             fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale,
+             Rg, pg, axG, orgG, dfn, E, g, H, err_out, loc_out, want_jac):
+    """Cost at q (free entries set; dependents filled here), gradient g and Gauss-Newton H over the free
+    coordinates; err_out (M,) marker distances [m] (NaN where absent), loc_out (M, 3) model markers.
+    Returns (cost, weight of the present markers)."""
+    nf = free.shape[0]
+    nq = q.shape[0]
+    apply_couplers(q, free, E, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+    poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn,
+          fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn)
+    if want_jac:
+        for k in range(nf):
+            g[k] = 0.0
+            for l in range(nf):
+                H[k, l] = 0.0
+    wsum = 0.0
+    for i in range(mk_node.shape[0]):
+        if valid[i]:
+            wsum += w[i]
+    Jq = np.zeros((3, nq))
+    J = np.zeros((3, nf))
+    e = np.empty(3)
+    pm = np.empty(3)
+    cost_m = 0.0
+    for i in range(mk_node.shape[0]):
+        n = mk_node[i]
+        for r in range(3):
+            pm[r] = pg[n, r] + Rg[n, r, 0] * mk_loc[i, 0] + Rg[n, r, 1] * mk_loc[i, 1] + Rg[n, r, 2] * mk_loc[i, 2]
+            loc_out[i, r] = pm[r]
+        if not valid[i]:
+            err_out[i] = np.nan
+            continue
+        for r in range(3):
+            e[r] = pm[r] - obs[i, r]
+        d2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+        err_out[i] = np.sqrt(d2)
+        cost_m += w[i] * d2
+        if not want_jac or w[i] == 0.0:
+            continue
+        for m in range(mk_ops.shape[1]):
+            o = mk_ops[i, m]
+            if o < 0:
+                break
+            c = op_coord[o]
+            for r in range(3):
+                Jq[r, c] = 0.0
+        for m in range(mk_cols.shape[1]):
+            k = mk_cols[i, m]
+            if k < 0:
+                break
+            J[0, k] = 0.0
+            J[1, k] = 0.0
+            J[2, k] = 0.0
+        for m in range(mk_ops.shape[1]):
+            o = mk_ops[i, m]
+            if o < 0:
+                break
+            c = op_coord[o]
+            f = dfn[o]
+            if op_kind[o] == OP_ROT:
+                lx = pm[0] - orgG[o, 0]
+                ly = pm[1] - orgG[o, 1]
+                lz = pm[2] - orgG[o, 2]
+                Jq[0, c] += f * (axG[o, 1] * lz - axG[o, 2] * ly)
+                Jq[1, c] += f * (axG[o, 2] * lx - axG[o, 0] * lz)
+                Jq[2, c] += f * (axG[o, 0] * ly - axG[o, 1] * lx)
+            else:
+                Jq[0, c] += f * axG[o, 0]
+                Jq[1, c] += f * axG[o, 1]
+                Jq[2, c] += f * axG[o, 2]
+        # J = Jq E over the coordinates of this marker's chain; each op's coordinate once
+        for m in range(mk_ops.shape[1]):
+            o = mk_ops[i, m]
+            if o < 0:
+                break
+            c = op_coord[o]
+            if Jq[0, c] == 0.0 and Jq[1, c] == 0.0 and Jq[2, c] == 0.0:
+                continue
+            for z in range(coord_nz.shape[1]):
+                k = coord_nz[c, z]
+                if k < 0:
+                    break
+                ek = E[c, k]
+                J[0, k] += Jq[0, c] * ek
+                J[1, k] += Jq[1, c] * ek
+                J[2, k] += Jq[2, c] * ek
+            Jq[0, c] = 0.0  # a coordinate driving several ops of the chain: counted once
+            Jq[1, c] = 0.0
+            Jq[2, c] = 0.0
+        wi = w[i] / wsum
+        for a in range(mk_cols.shape[1]):
+            k = mk_cols[i, a]
+            if k < 0:
+                break
+            g[k] += wi * (J[0, k] * e[0] + J[1, k] * e[1] + J[2, k] * e[2])
+            for b in range(mk_cols.shape[1]):
+                l = mk_cols[i, b]
+                if l < 0:
+                    break
+                if l >= k:
+                    H[k, l] += wi * (J[0, k] * J[0, l] + J[1, k] * J[1, l] + J[2, k] * J[2, l])
+    cost = cost_m / (2.0 * wsum) if wsum > 0.0 else 0.0
+    # coordinate tasks: v_j (q_j - t_j)^2 / 2
+    for j in range(qt_coord.shape[0]):
+        c = qt_coord[j]
+        r = q[c] - qt_value[j]
+        cost += 0.5 * qt_w[j] * r * r
+        if want_jac:
+            for k in range(nf):
+                if E[c, k] != 0.0:
+                    g[k] += qt_w[j] * r * E[c, k]
+                    for l in range(k, nf):
+                        H[k, l] += qt_w[j] * E[c, k] * E[c, l]
+    # couplers as a penalty (finite constraint weight): r = q_dep - s f(q_ind)
+    row = np.empty(nf)
+    for j in range(pen_dep.shape[0]):
+        v, d = fn_eval(pen_fn[j], q[pen_ind[j]], fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+        r = q[pen_dep[j]] - pen_scale[j] * v
+        cost += 0.5 * pen_w * r * r
+        if want_jac:
+            for k in range(nf):
+                row[k] = E[pen_dep[j], k] - pen_scale[j] * d * E[pen_ind[j], k]
+            for k in range(nf):
+                g[k] += pen_w * r * row[k]
+                for l in range(k, nf):
+                    H[k, l] += pen_w * row[k] * row[l]
+    if want_jac:
+        for k in range(nf):
+            for l in range(k + 1, nf):
+                H[l, k] = H[k, l]
+    return cost, wsum
+
+
+@njit(cache=True)
+def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w,
+                active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0,
+                fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
+                pen_scale, max_iter, tol, err_out, loc_out):
+    """Bounded LM on one frame from q (n_coord,), updated in place; ``hold`` (nf,) free coordinates kept
+    where they are (undetermined on this frame). Returns (cost, iterations)."""
+    nf = free.shape[0]
+    nq = q.shape[0]
+    n_nodes = node_parent.shape[0]
+    n_ops = op_kind.shape[0]
+    M = mk_node.shape[0]
+    Rg = np.empty((n_nodes, 3, 3))
+    pg = np.empty((n_nodes, 3))
+    axG = np.zeros((n_ops, 3))
+    orgG = np.zeros((n_ops, 3))
+    dfn = np.zeros(n_ops)
+    E = np.zeros((nq, nf))
+    g = np.zeros(nf)
+    H = np.zeros((nf, nf))
+    gn = np.zeros(nf)
+    Hn = np.zeros((nf, nf))
+    errn = np.empty(M)
+    locn = np.empty((M, 3))
+    x = np.empty(nf)
+    for k in range(nf):
+        x[k] = min(max(q[free[k]], lb[k]), ub[k])
+        q[free[k]] = x[k]
+    args = (mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active, node_parent, node_op0, node_op1,
+            op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig,
+            cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, Rg, pg, axG, orgG, dfn, E)
+    cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, err_out, loc_out, True)
+    if nf == 0:
+        return cost, 0
+    lam = 1e-8
+    A = np.empty((nf, nf))
+    rhs = np.empty(nf)
+    dx = np.empty(nf)
+    xn = np.empty(nf)
+    act = np.zeros(nf, dtype=np.bool_)
+    it = 0
+    while it < max_iter:
+        it += 1
+        lam, step = lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act)
+        if step < 0.0:
+            break
+        for k in range(nf):
+            q[free[k]] = xn[k]
+        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, errn, locn, True)
+        if cn <= cost:
+            dec = cost - cn
+            cost = cn
+            for k in range(nf):
+                x[k] = xn[k]
+                g[k] = gn[k]
+                for l in range(nf):
+                    H[k, l] = Hn[k, l]
+            for i in range(M):
+                err_out[i] = errn[i]
+                for r in range(3):
+                    loc_out[i, r] = locn[i, r]
+            lam = max(lam * 0.2, 1e-12)
+            if step < tol or dec <= 1e-22 * (1.0 + cost):
+                break
+        else:
+            for k in range(nf):
+                q[free[k]] = x[k]
+            lam *= 10.0
+            if step < tol or lam > 1e12:
+                break
+    for k in range(nf):
+        q[free[k]] = x[k]
+    apply_couplers(q, free, E, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+    return cost, it
+
+
+@njit(cache=True)
+def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
+                   qt_coord,
+                   qt_value_all, qt_w, pen_w, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p,
+                   op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn,
+                   cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, max_iter, tol, q_out, err_out, loc_out, cost_out,
+                   it_out):
+    """Frames in order, each warm-started from the previous solution (OpenSim's Assembler.track)."""
+    q = q0.copy()
+    for i in range(obs_all.shape[0]):
+        c, it = solve_frame(q, free, lb, ub, hold_all[i], obs_all[i], valid_all[i], w, mk_node, mk_loc, mk_ops,
+                            mk_cols, coord_nz,
+                            qt_coord, qt_value_all[i], qt_w, pen_w, active, node_parent, node_op0, node_op1,
+                            op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0,
+                            fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
+                            pen_scale, max_iter, tol, err_out[i], loc_out[i])
+        for k in range(q.shape[0]):
+            q_out[i, k] = q[k]
+        cost_out[i] = c
+        it_out[i] = it
