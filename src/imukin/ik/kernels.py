@@ -38,6 +38,30 @@ def fn_eval(f, u, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig):
 
 
 @njit(cache=True)
+def fn_eval2(f, u, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig):
+    """f(u), f'(u), f''(u) of function f."""
+    b0 = fn_bp0[f]
+    lo = 0
+    hi = fn_nbp[f]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if fn_bp[b0 + mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    row = fn_row0[f] + lo
+    du = u - fn_orig[row]
+    v = 0.0
+    d = 0.0
+    dd = 0.0
+    for k in range(fn_coefs.shape[1] - 1, -1, -1):
+        dd = dd * du + 2.0 * d
+        d = d * du + v
+        v = v * du + fn_coefs[row, k]
+    return v, d, dd
+
+
+@njit(cache=True)
 def _axis_rot(ax, ang, out):
     x, y, z = ax[0], ax[1], ax[2]
     c = np.cos(ang)
@@ -271,10 +295,10 @@ def _chol_solve(A, b, x):
 
 
 @njit(cache=True)
-def lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act):
+def lm_step(x, lb, ub, g, H, D, lam, hold, A, rhs, dx, xn, act):
     """One bounded Levenberg-Marquardt step, shared by orientation and marker IK.
 
-    Solves (H + lam diag(H)) dx = -g over the free set: coordinates in ``hold`` and those at a bound
+    Solves (H + lam D) dx = -g (D: the damping's scale, diag of the Gauss-Newton matrix) over the free set: coordinates in ``hold`` and those at a bound
     with the gradient pushing outwards (the active set) stay put; xn = clip(x + dx, lb, ub).
     Raises the damping until the system is positive definite. Returns (lam, step = max |xn - x|),
     step = -1 when the damping ran away (no descent direction).
@@ -290,7 +314,7 @@ def lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act):
                 else:
                     A[k, l] = H[k, l]
             if not act[k]:
-                A[k, k] += lam * H[k, k] + 1e-14
+                A[k, k] += lam * D[k] + 1e-14
             rhs[k] = 0.0 if act[k] else -g[k]
         if _chol_solve(A, rhs, dx):
             break
@@ -337,10 +361,13 @@ def solve_frame(q, free, lb, ub, Rm, valid, w, sens_node, sens_ops, active, node
     xn = np.empty(nf)
     act = np.zeros(nf, dtype=np.bool_)
     hold = np.zeros(nf, dtype=np.bool_)
+    D = np.empty(nf)
     it = 0
     while it < max_iter:
         it += 1
-        lam, step = lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act)
+        for k in range(nf):
+            D[k] = H[k, k]
+        lam, step = lm_step(x, lb, ub, g, H, D, lam, hold, A, rhs, dx, xn, act)
         if step < 0.0:
             return cost, it
         for k in range(nf):

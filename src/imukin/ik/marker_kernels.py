@@ -16,14 +16,15 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from imukin.ik.kernels import OP_FIXED, OP_ROT, OP_TRANS, apply_couplers, fn_eval, lm_step, _axis_rot, _matmul3, _copy33
+from imukin.ik.kernels import (OP_FIXED, OP_ROT, OP_TRANS, _axis_rot, _copy33, _matmul3, apply_couplers, fn_eval,
+                               fn_eval2, lm_step)
 
 
 @njit(cache=True)
 def poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn,
-          fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn):
+          fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn, ddfn):
     """Ground poses (Rg[n], pg[n]) of the active nodes; per ROT/TRANS op its ground axis, the ground point
-    it acts at and f'(q)."""
+    it acts at, f'(q) and f''(q)."""
     Rt = np.empty((3, 3))
     Rr = np.empty((3, 3))
     R = np.empty((3, 3))
@@ -43,7 +44,8 @@ def poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op
                 _matmul3(R, op_R[o], Rt)
                 _copy33(Rt, R)
             else:
-                v, d = fn_eval(op_fn[o], q[op_coord[o]], fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+                v, d, dd = fn_eval2(op_fn[o], q[op_coord[o]], fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
+                ddfn[o] = dd
                 for i in range(3):
                     axG[o, i] = R[i, 0] * op_axis[o, 0] + R[i, 1] * op_axis[o, 1] + R[i, 2] * op_axis[o, 2]
                     orgG[o, i] = t[i]
@@ -64,15 +66,16 @@ def poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op
 def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active,
              node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp,
              fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale,
-             Rg, pg, axG, orgG, dfn, E, g, H, err_out, loc_out, want_jac):
-    """Cost at q (free entries set; dependents filled here), gradient g and Gauss-Newton H over the free
-    coordinates; err_out (M,) marker distances [m] (NaN where absent), loc_out (M, 3) model markers.
+             Rg, pg, axG, orgG, dfn, ddfn, E, g, H, D, err_out, loc_out, want_jac):
+    """Cost at q (free entries set; dependents filled here), gradient g and Hessian H over the free
+    coordinates (Gauss-Newton plus the markers' second-order term; D the Gauss-Newton diagonal, to scale the
+    damping); err_out (M,) marker distances [m] (NaN where absent), loc_out (M, 3) model markers.
     Returns (cost, weight of the present markers)."""
     nf = free.shape[0]
     nq = q.shape[0]
     apply_couplers(q, free, E, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
     poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn,
-          fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn)
+          fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn, ddfn)
     if want_jac:
         for k in range(nf):
             g[k] = 0.0
@@ -84,6 +87,11 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
             wsum += w[i]
     Jq = np.zeros((3, nq))
     J = np.zeros((3, nf))
+    L = mk_ops.shape[1]
+    bv = np.empty((L, 3))   # d p / d theta of each op of the chain
+    tv = np.empty((L, 3))   # e x axis (rotations)
+    Hq = np.zeros((nq, nq))  # second-order term in coordinate space
+    H2 = np.zeros((nf, nf))
     e = np.empty(3)
     pm = np.empty(3)
     cost_m = 0.0
@@ -133,6 +141,44 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 Jq[0, c] += f * axG[o, 0]
                 Jq[1, c] += f * axG[o, 1]
                 Jq[2, c] += f * axG[o, 2]
+        # second-order term e . d2p/dq_a dq_b: for op j at or before op k (root first), d/dtheta_j of
+        # d p/d theta_k is a_j x (d p/d theta_k) for a rotation j and 0 for a translation j
+        nop = 0
+        for m in range(L):
+            o = mk_ops[i, m]
+            if o < 0:
+                break
+            nop += 1
+            if op_kind[o] == OP_ROT:
+                lx = pm[0] - orgG[o, 0]
+                ly = pm[1] - orgG[o, 1]
+                lz = pm[2] - orgG[o, 2]
+                bv[m, 0] = axG[o, 1] * lz - axG[o, 2] * ly
+                bv[m, 1] = axG[o, 2] * lx - axG[o, 0] * lz
+                bv[m, 2] = axG[o, 0] * ly - axG[o, 1] * lx
+                tv[m, 0] = e[1] * axG[o, 2] - e[2] * axG[o, 1]
+                tv[m, 1] = e[2] * axG[o, 0] - e[0] * axG[o, 2]
+                tv[m, 2] = e[0] * axG[o, 1] - e[1] * axG[o, 0]
+            else:
+                bv[m, 0] = axG[o, 0]
+                bv[m, 1] = axG[o, 1]
+                bv[m, 2] = axG[o, 2]
+        wi = w[i] / wsum
+        for m1 in range(nop):
+            o1 = mk_ops[i, m1]
+            c1 = op_coord[o1]
+            f1 = dfn[o1]
+            if ddfn[o1] != 0.0:
+                Hq[c1, c1] += wi * ddfn[o1] * (e[0] * bv[m1, 0] + e[1] * bv[m1, 1] + e[2] * bv[m1, 2])
+            if op_kind[o1] != OP_ROT or f1 == 0.0:
+                continue
+            for m2 in range(m1, nop):
+                o2 = mk_ops[i, m2]
+                v = wi * f1 * dfn[o2] * (tv[m1, 0] * bv[m2, 0] + tv[m1, 1] * bv[m2, 1] + tv[m1, 2] * bv[m2, 2])
+                c2 = op_coord[o2]
+                Hq[c1, c2] += v
+                if m2 != m1:
+                    Hq[c2, c1] += v
         # J = Jq E over the coordinates of this marker's chain; each op's coordinate once
         for m in range(mk_ops.shape[1]):
             o = mk_ops[i, m]
@@ -152,7 +198,6 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
             Jq[0, c] = 0.0  # a coordinate driving several ops of the chain: counted once
             Jq[1, c] = 0.0
             Jq[2, c] = 0.0
-        wi = w[i] / wsum
         for a in range(mk_cols.shape[1]):
             k = mk_cols[i, a]
             if k < 0:
@@ -165,6 +210,22 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 if l >= k:
                     H[k, l] += wi * (J[0, k] * J[0, l] + J[1, k] * J[1, l] + J[2, k] * J[2, l])
     cost = cost_m / (2.0 * wsum) if wsum > 0.0 else 0.0
+    if want_jac:  # H += E^T Hq E (the couplers' own curvature is left out)
+        for c1 in range(nq):
+            for c2 in range(nq):
+                h = Hq[c1, c2]
+                if h == 0.0:
+                    continue
+                for z1 in range(coord_nz.shape[1]):
+                    k = coord_nz[c1, z1]
+                    if k < 0:
+                        break
+                    for z2 in range(coord_nz.shape[1]):
+                        l = coord_nz[c2, z2]
+                        if l < 0:
+                            break
+                        if l >= k:
+                            H2[k, l] += E[c1, k] * h * E[c2, l]
     # coordinate tasks: v_j (q_j - t_j)^2 / 2
     for j in range(qt_coord.shape[0]):
         c = qt_coord[j]
@@ -191,6 +252,9 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                     H[k, l] += pen_w * row[k] * row[l]
     if want_jac:
         for k in range(nf):
+            D[k] = H[k, k]
+            for l in range(k, nf):
+                H[k, l] += H2[k, l]
             for l in range(k + 1, nf):
                 H[l, k] = H[k, l]
     return cost, wsum
@@ -213,11 +277,14 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
     axG = np.zeros((n_ops, 3))
     orgG = np.zeros((n_ops, 3))
     dfn = np.zeros(n_ops)
+    ddfn = np.zeros(n_ops)
     E = np.zeros((nq, nf))
     g = np.zeros(nf)
     H = np.zeros((nf, nf))
+    D = np.zeros(nf)
     gn = np.zeros(nf)
     Hn = np.zeros((nf, nf))
+    Dn = np.zeros(nf)
     errn = np.empty(M)
     locn = np.empty((M, 3))
     x = np.empty(nf)
@@ -226,8 +293,8 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
         q[free[k]] = x[k]
     args = (mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active, node_parent, node_op0, node_op1,
             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig,
-            cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, Rg, pg, axG, orgG, dfn, E)
-    cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, err_out, loc_out, True)
+            cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, Rg, pg, axG, orgG, dfn, ddfn, E)
+    cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, D, err_out, loc_out, True)
     if nf == 0:
         return cost, 0
     lam = 1e-8
@@ -239,20 +306,18 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
     it = 0
     while it < max_iter:
         it += 1
-        lam, step = lm_step(x, lb, ub, g, H, lam, hold, A, rhs, dx, xn, act)
+        lam, step = lm_step(x, lb, ub, g, H, D, lam, hold, A, rhs, dx, xn, act)
         if step < 0.0:
             break
         for k in range(nf):
             q[free[k]] = xn[k]
-        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, errn, locn, True)
+        # the trial point's cost first; its derivatives only when the step is taken and more are needed
+        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, Dn, errn, locn, False)
         if cn <= cost:
             dec = cost - cn
             cost = cn
             for k in range(nf):
                 x[k] = xn[k]
-                g[k] = gn[k]
-                for l in range(nf):
-                    H[k, l] = Hn[k, l]
             for i in range(M):
                 err_out[i] = errn[i]
                 for r in range(3):
@@ -260,6 +325,7 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
             lam = max(lam * 0.2, 1e-12)
             if step < tol or dec <= 1e-22 * (1.0 + cost):
                 break
+            evaluate(q, free, obs, valid, w, *args, g, H, D, errn, locn, True)
         else:
             for k in range(nf):
                 q[free[k]] = x[k]
@@ -279,9 +345,15 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                    op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn,
                    cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, max_iter, tol, q_out, err_out, loc_out, cost_out,
                    it_out):
-    """Frames in order, each warm-started from the previous solution (OpenSim's Assembler.track)."""
+    """Frames in order, each warm-started from the previous solution (OpenSim's Assembler.track), extrapolated
+    linearly from the two before it (fewer iterations; the minimum found is the same); held coordinates stay."""
     q = q0.copy()
     for i in range(obs_all.shape[0]):
+        if i >= 2:
+            for k in range(free.shape[0]):
+                if not hold_all[i, k]:
+                    c = free[k]
+                    q[c] = min(max(2.0 * q_out[i - 1, c] - q_out[i - 2, c], lb[k]), ub[k])
         c, it = solve_frame(q, free, lb, ub, hold_all[i], obs_all[i], valid_all[i], w, mk_node, mk_loc, mk_ops,
                             mk_cols, coord_nz,
                             qt_coord, qt_value_all[i], qt_w, pen_w, active, node_parent, node_op0, node_op1,

@@ -62,7 +62,7 @@ class MarkerIKSettings:
     constraint_weight: float = np.inf
     accuracy: float = 1e-5
     max_iterations: int = 100
-    tolerance: float = 1e-8
+    tolerance: float = 1e-6
     undetermined: str = "nan"
 
     def __post_init__(self):
@@ -278,6 +278,7 @@ class MarkerIK:
                           [i for i, c in enumerate(coords) if c.locked and i not in self.locked_exact])
         self.rotational = np.array([c.opensim_motion_type == "rotational" for c in coords])
         self._jac_cache: dict[tuple, np.ndarray] = {}
+        self._und_cache: dict[tuple, np.ndarray] = {}
 
     # ----------------------------------------------------------------- set-up for a marker list
     def _plan(self, marker_names: list[str]):
@@ -396,15 +397,15 @@ class MarkerIK:
         G = self._goal_rows()
         pats, inv = np.unique(present, axis=0, return_inverse=True)
         for k, pat in enumerate(pats):
-            A = np.vstack([J[pat].reshape(-1, F), G])
-            if A.shape[0] == 0:
-                und = np.ones(F, bool)
-            else:
-                u, s, vt = np.linalg.svd(A, full_matrices=True)
-                tol = 1e-6 * max(s[0] if s.size else 0.0, 1e-300)
-                rank = int(np.count_nonzero(s > tol))
-                null = vt[rank:]
-                und = np.abs(null).max(axis=0) > 1e-8 if null.shape[0] else np.zeros(F, bool)
+            key = (tuple(tracked), pat.tobytes())
+            und = self._und_cache.get(key)
+            if und is None:
+                A = np.vstack([J[pat].reshape(-1, F), G])
+                # null space from the eigenvectors of A^T A (F x F; singular values squared)
+                ev, V = np.linalg.eigh(A.T @ A) if A.shape[0] else (np.zeros(F), np.eye(F))
+                null = V[:, ev <= 1e-12 * max(ev.max(), 1e-300)]
+                und = (np.abs(null).max(axis=1) > 1e-8) if null.shape[1] else np.zeros(F, bool)
+                self._und_cache[key] = und
             out[inv.reshape(-1) == k] = und
         return out
 
