@@ -33,7 +33,8 @@ from imukin.rotation import check_angle_unit, quat_to_matrix, space_fixed_xyz
 
 __all__ = ["read_orientations", "CalibrateRunResult", "IKRunResult", "opensense_calibrate", "opensense_ik",
            "native_calibrate", "native_ik", "ik_output_paths", "native_ik_paths", "read_imu", "fuse_table", "fuse_file",
-           "FuseRunResult", "mapping_kind", "read_mapped_trial", "convert_trial"]
+           "FuseRunResult", "mapping_kind", "read_mapped_trial", "convert_trial", "MarkerIKRunResult",
+           "run_marker_ik_setup", "native_marker_ik"]
 
 
 def read_imu(path, rate_hz: float | None = None) -> ImuTable:
@@ -776,3 +777,224 @@ def _fuse_chunks(first: ImuTable, rest, output, method, params, use_mag, overwri
     if not all(nine.values()):
         lines.append("6D fusion: each sensor's heading drifts on its own; see docs/fusion.md")
     return FuseRunResult(None, Path(output), lines)
+
+
+# ------------------------------------------------------------------------------------------------ marker IK
+@dataclass(frozen=True)
+class MarkerIKRunResult:
+    """What a marker-IK command made: the solver's result, the files written (None: not asked for),
+    frames/s of the solve and the summary lines."""
+
+    result: object  # imukin.ik.markers.MarkerIKResult
+    mot_path: Path | None
+    errors_path: Path | None
+    locations_path: Path | None
+    fps: float
+    lines: list[str] = field(default_factory=list)
+
+
+def _read_marker_file(path):
+    from imukin.io.markers import read_markers   # imukin.io.markers: TRC / C3D readers
+    return read_markers(path)
+
+
+def _marker_frames(time_s: np.ndarray, time_range, path) -> tuple[slice, list[str]]:
+    """OpenSim's frame selection: the range clipped to the data, then the rows nearest its two ends."""
+    t0, t1 = time_range
+    notes = []
+    if t0 > time_s[-1] + 1e-9 or t1 < time_s[0] - 1e-9:
+        raise ConfigError(f"time range {t0:g}-{t1:g} s is outside the marker data ({time_s[0]:.3f}-{time_s[-1]:.3f} s)",
+                          path=path, hint="fix <time_range> (or --time)")
+    if (np.isfinite(t0) and t0 < time_s[0] - 1e-9) or (np.isfinite(t1) and t1 > time_s[-1] + 1e-9):
+        notes.append(f"warning: time range {t0:g}-{t1:g} s reaches past the marker data; solved "
+                     f"{max(t0, time_s[0]):.3f}-{min(t1, time_s[-1]):.3f} s (OpenSim clips it the same way)")
+    a = int(np.argmin(np.abs(time_s - max(t0, time_s[0]))))
+    b = int(np.argmin(np.abs(time_s - min(t1, time_s[-1]))))
+    return slice(a, b + 1), notes
+
+
+def _coordinate_series(path: Path, model, names: list[str], setup_path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Coordinate values [rad, m] of ``names`` from a .mot/.sto (OpenSim's coordinate_file), by coordinate name or
+    by its state path (/jointset/J/NAME/value)."""
+    table = io.read_mot(path)
+    cols = {}
+    for k, lab in enumerate(table.labels):
+        parts = [p for p in lab.split("/") if p]
+        key = parts[-2] if len(parts) >= 2 and parts[-1] == "value" else lab
+        cols.setdefault(key, k)
+    out = {}
+    for n in names:
+        if n not in cols:
+            near = closest(n, list(cols))
+            raise ConfigError(f"coordinate task '{n}' takes its values from_file, but {path.name} has no column "
+                              f"'{n}'", path=setup_path, hint=f"closest column: {near}" if near else None)
+        v = table.values[:, cols[n]].astype(float)
+        c = model.coordinates[model.coord_index(n)]
+        if table.in_degrees and c.opensim_motion_type == "rotational":
+            v = np.radians(v)
+        out[n] = (table.time_s, v)
+    return out
+
+
+def _marker_ik_from_tasks(model, marker_tasks, coordinate_tasks, settings, *, data_names, setup_path,
+                          coordinate_file=None):
+    """MarkerIK from task lists (setup or task-set file); unknown names are ConfigErrors naming the file line and
+    the closest names in the model and the data."""
+    from imukin.ik.markers import CoordinateTask, MarkerIK
+    weights = {}
+    for t in marker_tasks:
+        if t.name not in model.marker_names:
+            near_m = ", ".join(difflib_close(t.name, model.marker_names)) or "none close"
+            near_d = ", ".join(difflib_close(t.name, data_names)) or "none close"
+            raise ConfigError(f"marker task '{t.name}' names no marker of model '{model.name}' (closest in the model: "
+                              f"{near_m}; in the marker file: {near_d})", path=setup_path, line=t.line)
+        if t.apply:
+            weights[t.name] = t.weight
+    if not marker_tasks:  # OpenSim without marker tasks: every marker of the file and the model, weight 1
+        weights = {m: 1.0 for m in data_names if m in set(model.marker_names)}
+    ctasks = []
+    applied = [t for t in coordinate_tasks if t.apply]
+    for t in coordinate_tasks:
+        if t.name not in model.coordinate_names:
+            near = ", ".join(difflib_close(t.name, model.coordinate_names)) or "none close"
+            raise ConfigError(f"coordinate task '{t.name}' names no coordinate of model '{model.name}' (closest: {near})",
+                              path=setup_path, line=t.line)
+    from_file = [t.name for t in applied if t.value_type == "from_file"]
+    series = {}
+    if from_file:
+        if coordinate_file is None:
+            raise ConfigError(f"coordinate task(s) {', '.join(from_file)} take values from_file, but <coordinate_file> "
+                              "is empty", path=setup_path)
+        series = _coordinate_series(Path(coordinate_file), model, from_file, setup_path)
+    for t in applied:
+        if t.value_type == "manual_value":
+            ctasks.append(CoordinateTask(t.name, t.weight, value=t.value))
+        elif t.value_type == "from_file":
+            ctasks.append(CoordinateTask(t.name, t.weight, time_s=series[t.name][0], values=series[t.name][1]))
+        else:
+            ctasks.append(CoordinateTask(t.name, t.weight))
+    if not weights:
+        raise ConfigError("no marker to track: no applied IKMarkerTask (and no model marker in the data)",
+                          path=setup_path)
+    return MarkerIK(model, weights, ctasks, settings)
+
+
+def difflib_close(name: str, valid, n: int = 3) -> list[str]:
+    import difflib
+    return difflib.get_close_matches(name, list(valid), n=n, cutoff=0.5)
+
+
+def _solve_markers(ik, table, frames, progress, source):
+    import time
+    t = table.time_s[frames]
+    P = table.positions_m[frames]
+    _phase(progress, "loading the marker IK kernels (compiled and cached on the first run)")
+    ik.streaming(marker_names=table.names).update(P[0])  # load the compiled kernels outside the timing
+    _phase(progress, "solving")
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the notes come back in res.notes and go into the summary
+        res = ik.solve(t, P, table.names, progress=progress, source=source)
+    return res, len(t) / max(time.perf_counter() - t0, 1e-9)
+
+
+def _marker_summary(res, fps: float) -> list[str]:
+    rms = res.rms_m
+    mx = res.max_m
+    worst = int(np.nanargmax(mx)) if np.isfinite(mx).any() else None
+    lines = [f"{res.n_frames} frames {res.time_s[0]:.3f}-{res.time_s[-1]:.3f} s, {fps:,.0f} frames/s, "
+             f"{len(res.marker_names)} markers",
+             f"marker error RMS {1e3 * np.nanmean(rms):.2f} mm (mean over frames), max {1e3 * np.nanmax(mx):.2f} mm"
+             + (f" (t = {res.time_s[worst]:.3f} s, "
+                f"{res.marker_names[int(np.nanargmax(np.where(res.present[worst], res.errors_m[worst], -1)))]})"
+                if worst is not None else "")]
+    if res.at_limits:
+        lines.append("coordinates at a limit of their range: " + ", ".join(
+            f"{c} ({n} frame{'s' if n > 1 else ''})" for c, n in res.at_limits.items()))
+    else:
+        lines.append("no coordinate at a limit of its range")
+    if res.unobserved:
+        lines.append(f"unobserved (no tracked marker or task moves them; held at default): {', '.join(res.unobserved)}")
+    return lines + list(res.notes)
+
+
+def _write_marker_ik(res, mot, err, loc, overwrite, header):
+    with output_group():
+        if mot is not None:
+            write_mot(res.to_motion(name=mot.stem), mot, overwrite=overwrite, extra_header=header)
+        if err is not None:
+            write_mot(res.errors_table(), err, overwrite=overwrite)
+        if loc is not None:
+            write_mot(res.locations_table(), loc, overwrite=overwrite)
+
+
+def run_marker_ik_setup(setup_path, model=None, results_dir=None, overwrite=False, *, progress=None
+                        ) -> MarkerIKRunResult:
+    """``imukin opensim ik``: OpenSim's InverseKinematicsTool from its setup file.
+
+    Writes ``output_motion_file`` (relative to the setup file, as OpenSim; into ``results_dir`` when given),
+    ``<name>_ik_marker_errors.sto`` (report_errors) and ``<name>_ik_model_marker_locations.sto``
+    (report_marker_locations) into the results directory. ``model``: a .osim path (or a loaded Model) in
+    place of <model_file>. Solves OpenSim's cost to its minimum (:class:`imukin.ik.markers.MarkerIK`)."""
+    from imukin.ik.markers import MarkerIKSettings
+    from imukin.io.marker_setup import read_marker_ik_setup
+    from imukin.model import Model
+    st = read_marker_ik_setup(setup_path)
+    if st.marker_file is None:
+        raise ConfigError("<marker_file> is empty", path=st.path)
+    rdir = Path(results_dir) if results_dir else st.results_directory
+    mot = st.output_motion_file
+    lines = []
+    if mot is not None and results_dir:
+        mot = rdir / mot.name
+    if mot is None:
+        lines.append("warning: no <output_motion_file> in the setup: no .mot written (OpenSim writes none either)")
+    err = rdir / st.errors_file.name if st.report_errors else None
+    loc = rdir / st.locations_file.name if st.report_marker_locations else None
+    outs = [p for p in (mot, err, loc) if p is not None]
+    check_outputs(outs, overwrite=overwrite, hint="pass --overwrite to replace them, or choose another --results-dir")
+    if isinstance(model, Model):
+        m = model
+    else:
+        mpath = Path(model) if model else st.model_file
+        if mpath is None:
+            raise ConfigError("no model: <model_file> is empty and --model not given", path=st.path)
+        _phase(progress, f"loading {mpath.name}")
+        m = load_osim(mpath)
+    _phase(progress, f"reading {st.marker_file.name}")
+    table = _read_marker_file(st.marker_file)
+    frames, notes = _marker_frames(table.time_s, st.time_range, st.path)
+    settings = MarkerIKSettings(constraint_weight=st.constraint_weight, accuracy=st.accuracy)
+    ik = _marker_ik_from_tasks(m, st.marker_tasks, st.coordinate_tasks, settings, data_names=table.names,
+                               setup_path=st.path, coordinate_file=st.coordinate_file)
+    res, fps = _solve_markers(ik, table, frames, progress, st.marker_file)
+    _phase(progress, "writing the results")
+    _write_marker_ik(res, mot, err, loc, overwrite, {"imukin_mode": "opensim-ik"})
+    lines = _marker_summary(res, fps) + notes + lines
+    return MarkerIKRunResult(res, mot, err, loc, fps, lines)
+
+
+def native_marker_ik(model_path, markers_path, output, *, tasks=None, time_s=None, overwrite=False, progress=None,
+                     constraint_weight: float = np.inf) -> MarkerIKRunResult:
+    """``imukin ik --markers``: marker IK of a .trc/.c3d trial on a model, OpenSim's cost at its minimum.
+
+    tasks: an IKTaskSet file (or an InverseKinematicsTool setup, whose IKTaskSet is used); without it every
+    model marker found in the data is tracked with weight 1 (OpenSim's default). Writes ``output`` (.mot) and
+    ``<stem>_marker_errors.sto`` beside it."""
+    from imukin.ik.markers import MarkerIKSettings
+    from imukin.io.marker_setup import read_ik_task_set
+    out = Path(output)
+    err = out.with_name(out.stem + "_marker_errors.sto")
+    check_outputs([out, err], overwrite=overwrite)
+    _phase(progress, f"loading {Path(model_path).name}")
+    model = load_osim(model_path)
+    mtasks, ctasks = read_ik_task_set(tasks) if tasks else ([], [])
+    _phase(progress, f"reading {Path(markers_path).name}")
+    table = _read_marker_file(markers_path)
+    frames, notes = _marker_frames(table.time_s, time_s or (-np.inf, np.inf), markers_path)
+    ik = _marker_ik_from_tasks(model, mtasks, ctasks, MarkerIKSettings(constraint_weight=constraint_weight),
+                               data_names=table.names, setup_path=tasks or markers_path)
+    res, fps = _solve_markers(ik, table, frames, progress, markers_path)
+    _phase(progress, f"writing {out.name}")
+    _write_marker_ik(res, out, err, None, overwrite, {"imukin_mode": "native-marker-ik"})
+    return MarkerIKRunResult(res, out, err, None, fps, _marker_summary(res, fps) + notes)

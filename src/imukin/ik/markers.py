@@ -507,11 +507,13 @@ class MarkerIK:
                          f"{', '.join(names)} ({what}): {_stretch_text(stretches(time_s, rows))}")
             if st.undetermined == "nan":
                 q_out[held] = np.nan
-        for k, m in enumerate(tracked):
-            st_ = stretches(time_s, ~valid[:, k])
-            if st_:
-                notes.append(f"warning: marker {m} is missing on {sum(n for *_, n in st_)} frame(s) (left out of "
-                             f"those frames' cost): {_stretch_text(st_)}")
+        gaps = {m: stretches(time_s, ~valid[:, k]) for k, m in enumerate(tracked)}
+        gaps = {m: g for m, g in gaps.items() if g}
+        if gaps:
+            notes.append(f"warning: {len(gaps)} marker(s) missing on some frames (left out of those frames' cost): "
+                         + "; ".join(f"{m} on {sum(n for *_, n in g)} frame(s): {_stretch_text(g, 2)}"
+                                     for m, g in list(gaps.items())[:8])
+                         + (f"; and {len(gaps) - 8} more markers" if len(gaps) > 8 else ""))
         at_limits = self._at_limits(q_out)
         for n_ in notes:
             warnings.warn(n_, stacklevel=2)

@@ -30,6 +30,12 @@ OPENSIM_PROPERTIES: dict[str, tuple[str, ...]] = {
     "ExperimentalSensor": ("name_in_model",),
     "OrientationWeight": ("weight",),
     "OrientationWeightSet": ("objects", "groups"),
+    "InverseKinematicsTool": ("results_directory", "model_file", "constraint_weight", "accuracy", "time_range",
+                              "output_motion_file", "report_errors", "IKTaskSet", "marker_file", "coordinate_file",
+                              "report_marker_locations"),
+    "IKTaskSet": ("objects", "groups"),
+    "IKMarkerTask": ("apply", "weight"),
+    "IKCoordinateTask": ("apply", "weight", "value_type", "value"),
 }
 
 # Object-valued properties: OpenSim writes them as <Class name="property"> (printToXML), and imukin also reads
@@ -46,7 +52,11 @@ def _obj(cls: str, **children) -> dict:
 
 _SENSORS = {"ExperimentalSensor": _obj("ExperimentalSensor")}
 _WEIGHT_SET = {"objects": {"OrientationWeight": _obj("OrientationWeight")}, "groups": _ANY}
+_IK_TASKS = {"objects": {"IKMarkerTask": _obj("IKMarkerTask"), "IKCoordinateTask": _obj("IKCoordinateTask")},
+             "groups": _ANY}
 SCHEMAS: dict[str, dict] = {
+    "InverseKinematicsTool": _obj("InverseKinematicsTool", IKTaskSet=_IK_TASKS),
+    "IKTaskSet": _IK_TASKS,
     "IMUPlacer": _obj("IMUPlacer"),
     "IMUInverseKinematicsTool": _obj(
         "IMUInverseKinematicsTool",
