@@ -187,6 +187,13 @@ def cmd_calibrate(a):
 
 
 def cmd_ik(a):
+    if a.markers:  # marker IK (imukin.cli.opensim)
+        from imukin.cli.opensim import cmd_ik_markers
+        return cmd_ik_markers(a)
+    if not a.orientations:
+        raise ImukinError("give --orientations (IMU IK) or --markers (marker IK)")
+    if a.json or a.tasks:
+        raise ImukinError(f"{'--json' if a.json else '--tasks'} is for marker IK (--markers)")
     from imukin.workflow import native_ik
     out = native_ik(a.model, a.orientations, a.output, sensor_to_opensim_deg=_floats3(a.sensor_to_opensim),
                     time_s=a.time, overwrite=a.overwrite, progress=a.progress, rate_hz=a.rate, method=a.method,
@@ -290,6 +297,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from imukin.cli import opensim as _opensim_cli
     """The argument tree. Every option's help names what it takes, its unit in [brackets] and its default."""
     p = _Parser(prog="imukin", description="IMU recordings to joint angles (OpenSense-compatible).")
     from imukin import __version__
@@ -333,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --solver exact, a .sto longer than N rows is read, solved and written N frames at a time; memory grows with N, not with the trial (default: %(default)s)")
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_os_ik, progress_unit="frames")
+
+    _opensim_cli.register(sub)
 
     c = sub.add_parser("inspect", help="what a reader finds in a file: sensors, rate, channels, rows, NaNs, gaps; "
                                        "for a marker file: markers, units, frames, missing and longest gap per marker; "
@@ -384,9 +394,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_calibrate)
 
-    c = sub.add_parser("ik", help="orientation IK on a calibrated model")
+    c = sub.add_parser("ik", help="orientation IK on a calibrated model (or marker IK with --markers)")
     c.add_argument("--model", required=True, metavar="OSIM", help="model calibrated by imukin calibrate")
-    c.add_argument("--orientations", required=True, metavar="FILE", help="orientations (.sto or any IMU file)")
+    c.add_argument("--orientations", metavar="FILE", help="orientations (.sto or any IMU file)")
+    _opensim_cli.add_ik_marker_options(c)
     c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"),
                    help="rotation of the data into OpenSim's frame, space-fixed X-Y-Z [deg] (default: the "
                         "calibration record's, else 0 0 0)")

@@ -66,19 +66,22 @@ def poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op
 def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active,
              node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp,
              fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale,
-             Rg, pg, axG, orgG, dfn, ddfn, E, g, H, D, err_out, loc_out, want_jac):
+             Rg, pg, axG, orgG, dfn, ddfn, E, g, H, D, err_out, loc_out, mode):
     """Cost at q (free entries set; dependents filled here), gradient g and Hessian H over the free
     coordinates (Gauss-Newton plus the markers' second-order term; D the Gauss-Newton diagonal, to scale the
     damping); err_out (M,) marker distances [m] (NaN where absent), loc_out (M, 3) model markers.
+    ``mode``: 0 cost only, 1 also the gradient, 2 also the Hessian.
     Returns (cost, weight of the present markers)."""
     nf = free.shape[0]
     nq = q.shape[0]
     apply_couplers(q, free, E, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
     poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn,
           fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn, ddfn)
-    if want_jac:
+    if mode >= 1:
         for k in range(nf):
             g[k] = 0.0
+    if mode == 2:
+        for k in range(nf):
             for l in range(nf):
                 H[k, l] = 0.0
     wsum = 0.0
@@ -108,7 +111,7 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
         d2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
         err_out[i] = np.sqrt(d2)
         cost_m += w[i] * d2
-        if not want_jac or w[i] == 0.0:
+        if mode == 0 or w[i] == 0.0:
             continue
         for m in range(mk_ops.shape[1]):
             o = mk_ops[i, m]
@@ -143,8 +146,9 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 Jq[2, c] += f * axG[o, 2]
         # second-order term e . d2p/dq_a dq_b: for op j at or before op k (root first), d/dtheta_j of
         # d p/d theta_k is a_j x (d p/d theta_k) for a rotation j and 0 for a translation j
+        wi = w[i] / wsum
         nop = 0
-        for m in range(L):
+        for m in range(L if mode == 2 else 0):
             o = mk_ops[i, m]
             if o < 0:
                 break
@@ -163,7 +167,6 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 bv[m, 0] = axG[o, 0]
                 bv[m, 1] = axG[o, 1]
                 bv[m, 2] = axG[o, 2]
-        wi = w[i] / wsum
         for m1 in range(nop):
             o1 = mk_ops[i, m1]
             c1 = op_coord[o1]
@@ -203,6 +206,8 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
             if k < 0:
                 break
             g[k] += wi * (J[0, k] * e[0] + J[1, k] * e[1] + J[2, k] * e[2])
+            if mode < 2:
+                continue
             for b in range(mk_cols.shape[1]):
                 l = mk_cols[i, b]
                 if l < 0:
@@ -210,7 +215,7 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 if l >= k:
                     H[k, l] += wi * (J[0, k] * J[0, l] + J[1, k] * J[1, l] + J[2, k] * J[2, l])
     cost = cost_m / (2.0 * wsum) if wsum > 0.0 else 0.0
-    if want_jac:  # H += E^T Hq E (the couplers' own curvature is left out)
+    if mode == 2:  # H += E^T Hq E (the couplers' own curvature is left out)
         for c1 in range(nq):
             for c2 in range(nq):
                 h = Hq[c1, c2]
@@ -231,11 +236,11 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
         c = qt_coord[j]
         r = q[c] - qt_value[j]
         cost += 0.5 * qt_w[j] * r * r
-        if want_jac:
+        if mode >= 1:
             for k in range(nf):
                 if E[c, k] != 0.0:
                     g[k] += qt_w[j] * r * E[c, k]
-                    for l in range(k, nf):
+                    for l in range(k, nf if mode == 2 else 0):
                         H[k, l] += qt_w[j] * E[c, k] * E[c, l]
     # couplers as a penalty (finite constraint weight): r = q_dep - s f(q_ind)
     row = np.empty(nf)
@@ -243,14 +248,14 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
         v, d = fn_eval(pen_fn[j], q[pen_ind[j]], fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
         r = q[pen_dep[j]] - pen_scale[j] * v
         cost += 0.5 * pen_w * r * r
-        if want_jac:
+        if mode >= 1:
             for k in range(nf):
                 row[k] = E[pen_dep[j], k] - pen_scale[j] * d * E[pen_ind[j], k]
             for k in range(nf):
                 g[k] += pen_w * r * row[k]
-                for l in range(k, nf):
+                for l in range(k, nf if mode == 2 else 0):
                     H[k, l] += pen_w * row[k] * row[l]
-    if want_jac:
+    if mode == 2:
         for k in range(nf):
             D[k] = H[k, k]
             for l in range(k, nf):
@@ -264,9 +269,10 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
 def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w,
                 active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0,
                 fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
-                pen_scale, max_iter, tol, err_out, loc_out):
+                pen_scale, max_iter, tol, lagged, err_out, loc_out):
     """Bounded LM on one frame from q (n_coord,), updated in place; ``hold`` (nf,) free coordinates kept
-    where they are (undetermined on this frame). Returns (cost, iterations)."""
+    where they are (undetermined on this frame); ``lagged``: q is a warm start (the Hessian is refreshed every
+    third step only). Returns (cost, iterations)."""
     nf = free.shape[0]
     nq = q.shape[0]
     n_nodes = node_parent.shape[0]
@@ -294,7 +300,7 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
     args = (mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active, node_parent, node_op0, node_op1,
             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig,
             cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, Rg, pg, axG, orgG, dfn, ddfn, E)
-    cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, D, err_out, loc_out, True)
+    cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, D, err_out, loc_out, 2)
     if nf == 0:
         return cost, 0
     lam = 1e-8
@@ -304,6 +310,7 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
     xn = np.empty(nf)
     act = np.zeros(nf, dtype=np.bool_)
     it = 0
+    fresh = 0
     while it < max_iter:
         it += 1
         lam, step = lm_step(x, lb, ub, g, H, D, lam, hold, A, rhs, dx, xn, act)
@@ -312,7 +319,7 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
         for k in range(nf):
             q[free[k]] = xn[k]
         # the trial point's cost first; its derivatives only when the step is taken and more are needed
-        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, Dn, errn, locn, False)
+        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, Dn, errn, locn, 0)
         if cn <= cost:
             dec = cost - cn
             cost = cn
@@ -325,7 +332,13 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
             lam = max(lam * 0.2, 1e-12)
             if step < tol or dec <= 1e-22 * (1.0 + cost):
                 break
-            evaluate(q, free, obs, valid, w, *args, g, H, D, errn, locn, True)
+            # a warm start is close: the Hessian of the frame's start serves its later steps (chord Newton,
+            # refreshed every third step); a cold start takes a fresh one each step
+            fresh += 1
+            mode = 2 if (not lagged or fresh >= 3) else 1
+            if mode == 2:
+                fresh = 0
+            evaluate(q, free, obs, valid, w, *args, g, H, D, errn, locn, mode)
         else:
             for k in range(nf):
                 q[free[k]] = x[k]
@@ -359,7 +372,7 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                             qt_coord, qt_value_all[i], qt_w, pen_w, active, node_parent, node_op0, node_op1,
                             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0,
                             fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
-                            pen_scale, max_iter, tol, err_out[i], loc_out[i])
+                            pen_scale, max_iter, tol, i >= 2, err_out[i], loc_out[i])
         for k in range(q.shape[0]):
             q_out[i, k] = q[k]
         cost_out[i] = c

@@ -588,6 +588,8 @@ class StreamingMarkerIK:
         self.cost = np.nan
         self.iterations = 0
         self._hold_cache: dict[bytes, np.ndarray] = {}
+        self._n = 0  # frames solved (the first starts cold)
+        self._prev = None
 
     def update(self, markers_m: np.ndarray) -> np.ndarray:
         P = np.asarray(markers_m, float)
@@ -602,10 +604,16 @@ class StreamingMarkerIK:
         self.held = hold
         obs = np.where(valid[:, None], obs, 0.0)
         st = self.ik.settings
+        prev = self.q.copy()
+        if self._prev is not None:  # extrapolated warm start, as the batch solve
+            f, keep = self.ik.free, ~hold
+            self.q[f[keep]] = np.clip(2 * self.q[f[keep]] - self._prev[f[keep]], self.ik.lb[keep], self.ik.ub[keep])
         self.cost, self.iterations = mk.solve_frame(
             self.q, self.ik.free, self.ik.lb, self.ik.ub, hold, obs, valid, self._w, self._node, self._loc,
             self._ops, self._cols, self._nz, self._qt_c, self._qt_v, self._qt_w, self._pen_w, self._active, *self._margs,
-            st.max_iterations, st.tolerance, self.errors_m, self.locations_m)
+            st.max_iterations, st.tolerance, self._n > 0, self.errors_m, self.locations_m)
+        self._n += 1
+        self._prev = prev
         return self.q.copy()
 
 
