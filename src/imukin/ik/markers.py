@@ -292,6 +292,12 @@ class MarkerIK:
         return cols, tracked
 
     def _kernel_arrays(self, tracked: list[str]):
+        key = ("arrays", tuple(tracked))
+        if key not in self._jac_cache:
+            self._jac_cache[key] = self._make_kernel_arrays(tracked)
+        return self._jac_cache[key]
+
+    def _make_kernel_arrays(self, tracked: list[str]):
         model, cm = self.model, self.cm
         mk_node = np.array([model.marker_frame(m) for m in tracked], dtype=np.int64)
         mk_loc = np.array([model.marker(m).location_m for m in tracked], float).reshape(-1, 3)
@@ -395,7 +401,10 @@ class MarkerIK:
             return out
         J = self._jacobian(tuple(tracked))
         G = self._goal_rows()
-        pats, inv = np.unique(present, axis=0, return_inverse=True)
+        if present.all():  # the common case, without sorting the frames
+            pats, inv = present[:1], np.zeros(N, np.int64)
+        else:
+            pats, inv = np.unique(present, axis=0, return_inverse=True)
         for k, pat in enumerate(pats):
             key = (tuple(tracked), pat.tobytes())
             und = self._und_cache.get(key)
@@ -415,11 +424,15 @@ class MarkerIK:
         P = np.asarray(positions_m, float)
         if P.size == 0 or not present.any():
             return
-        data_size = np.nanmedian(np.where(present, np.linalg.norm(P - np.nanmean(np.where(present[..., None], P,
-                                                                                            np.nan), axis=1,
-                                                                                    keepdims=True), axis=2), np.nan))
-        Pm = self.model.marker_positions(self.q_start[None], tracked)[0]
-        model_size = np.median(np.linalg.norm(Pm - Pm.mean(axis=0), axis=1))
+        rows = np.linspace(0, P.shape[0] - 1, min(P.shape[0], 50)).astype(int)  # a sample of frames is enough
+        P, present = P[rows], present[rows]
+        X = np.where(present[..., None], P, np.nan)
+        data_size = np.nanmedian(np.linalg.norm(X - np.nanmean(X, axis=1, keepdims=True), axis=2))
+        key = ("size", tuple(tracked))
+        if key not in self._jac_cache:
+            Pm = self.model.marker_positions(self.q_start[None], tracked)[0]
+            self._jac_cache[key] = np.median(np.linalg.norm(Pm - Pm.mean(axis=0), axis=1))
+        model_size = self._jac_cache[key]
         if not (np.isfinite(data_size) and data_size > 0 and model_size > 0):
             return
         ratio = data_size / model_size
@@ -450,7 +463,8 @@ class MarkerIK:
         notes: list[str] = []
         absent = [m for m in self.marker_weights if m not in set(marker_names)]
         obs, valid = _marker_array(P[:, cols], len(cols))
-        never = [m for k, m in enumerate(tracked) if not valid[:, k].any()]
+        seen = valid.any(axis=0)
+        never = [m for k, m in enumerate(tracked) if not seen[k]]
         gone = absent + never
         if gone:
             notes.append(f"warning: {len(gone)} weighted marker(s) have no data in the whole trial and are not "
@@ -507,7 +521,7 @@ class MarkerIK:
                          f"{', '.join(names)} ({what}): {_stretch_text(stretches(time_s, rows))}")
             if st.undetermined == "nan":
                 q_out[held] = np.nan
-        gaps = {m: stretches(time_s, ~valid[:, k]) for k, m in enumerate(tracked)}
+        gaps = {m: stretches(time_s, ~valid[:, k]) for k, m in enumerate(tracked) if not valid[:, k].all()}
         gaps = {m: g for m, g in gaps.items() if g}
         if gaps:
             notes.append(f"warning: {len(gaps)} marker(s) missing on some frames (left out of those frames' cost): "
