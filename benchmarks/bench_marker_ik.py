@@ -28,11 +28,7 @@ SETUP = GAIT / "subject01_Setup_IK.xml"
 
 
 def read_trc(path):
-    try:
-        from imukin.io.markers import read_trc as rt
-    except ImportError:  # imukin.io.markers not there yet: the tests' few-line reader
-        from tests.ik.test_marker_ik import read_trc_throwaway
-        return read_trc_throwaway(Path(path))
+    from imukin.io.markers import read_trc as rt
     tab = rt(path)
     return tab.time_s, tab.names, tab.positions_m
 
@@ -116,13 +112,10 @@ def main():
             d.mkdir()
             os_tool.append(opensim_tool(osim, SETUP.read_text(), d))
             os_solver.append(opensim_solver(osim, st, *st.time_range)[0])
-            try:
-                e = tmp / f"im{r}"
-                t1 = time.perf_counter()
-                run_marker_ik_setup(SETUP, results_dir=e)
-                e2e.append(time.perf_counter() - t1)
-            except ImportError:  # no marker-file reader in this imukin yet
-                pass
+            e = tmp / f"im{r}"
+            t1 = time.perf_counter()
+            run_marker_ik_setup(SETUP, results_dir=e)
+            e2e.append(time.perf_counter() - t1)
     s = ik.streaming(marker_names=names)
     s.update(P[i0])
     lat = []

@@ -12,6 +12,7 @@ import pytest
 from imukin.errors import InputError
 from imukin.ik.markers import CoordinateTask, MarkerIK, MarkerIKSettings
 from imukin.io import read_mot
+from imukin.io.markers import read_trc
 from imukin.io.marker_setup import read_marker_ik_setup
 from imukin.model import load_osim
 from tests.conftest import SHARED, need
@@ -25,19 +26,10 @@ COST_MARGIN = 1e-9                                 # cost <= OpenSim's + this on
 MARKER_ERR_M = 1e-5                                # 0.01 mm
 
 
-def read_trc_throwaway(path):
-    """A few-line TRC reader for these tests (tab-separated, units line 3, names line 4, data from line 6)."""
-    lines = path.read_text().splitlines()
-    units = dict(zip(lines[1].split("\t"), lines[2].split("\t")))["Units"].strip()
-    names = [c.strip() for c in lines[3].split("\t")[2:] if c.strip()]
-    rows = [ln.split("\t") for ln in lines[5:] if ln.strip()]
-    t = np.array([float(r[1]) for r in rows])
-    P = np.full((len(rows), len(names), 3), np.nan)
-    for i, r in enumerate(rows):
-        for j, v in enumerate(r[2:2 + 3 * len(names)]):
-            if v.strip():
-                P[i, j // 3, j % 3] = float(v)
-    return t, names, P * {"mm": 1e-3, "m": 1.0}[units]
+def read_walk(path):
+    """(time (N,) s, names, positions (N, M, 3) m) of a TRC, by imukin.io.read_trc."""
+    tab = read_trc(path)
+    return tab.time_s, tab.names, tab.positions_m
 
 
 def _setup_tasks(setup_path, model):
@@ -72,7 +64,7 @@ def _run_opensim(osim, tmp, setup_text, name):
 def gait():
     need(SETUP)
     model = load_osim(GAIT / "subject01_simbody.osim")
-    t, names, P = read_trc_throwaway(GAIT / "subject01_walk1.trc")
+    t, names, P = read_walk(GAIT / "subject01_walk1.trc")
     return model, t, names, P
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,21 +14,9 @@ from imukin.errors import ConfigError
 from imukin.io import read_mot
 from imukin.io.marker_setup import read_ik_task_set, read_marker_ik_setup
 from tests.conftest import SHARED, need
-from tests.ik.test_marker_ik import SHIPPED_MAX_DEG, SHIPPED_RMS_DEG, read_trc_throwaway
+from tests.ik.test_marker_ik import SHIPPED_MAX_DEG, SHIPPED_RMS_DEG
 
 GAIT = SHARED / "gait2354"
-
-
-@pytest.fixture(autouse=True)
-def marker_reader(monkeypatch):
-    """imukin.io.markers (the TRC/C3D readers) if this imukin has it, else the tests' few-line TRC reader."""
-    try:
-        import imukin.io.markers  # noqa: F401
-    except ImportError:
-        def fake(path):
-            t, names, P = read_trc_throwaway(need(path))
-            return SimpleNamespace(time_s=t, names=names, positions_m=P)
-        monkeypatch.setattr("imukin.workflow._read_marker_file", fake)
 
 
 @pytest.fixture
