@@ -79,7 +79,7 @@ def opensim_solver(osim, st, t0, t1) -> tuple[float, int]:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeats", type=int, default=20, help="imukin batch repeats (median)")
+    ap.add_argument("--repeats", type=int, default=30, help="imukin batch repeats in all (median)")
     ap.add_argument("--opensim-repeats", type=int, default=3, help="OpenSim repeats (median)")
     a = ap.parse_args()
     import opensim as osim
@@ -99,30 +99,28 @@ def main():
     ik = MarkerIK(model, st.marker_weights, tasks, MarkerIKSettings(constraint_weight=st.constraint_weight))
     ik.solve(t[sel][:3], P[sel][:3], names)  # compiled kernels loaded outside the timing
     # interleave imukin and OpenSim so that both see the same load
-    batch, os_tool, os_solver, e2e = [], [], [], []
+    batch, os_tool, os_solver, e2e, lat = [], [], [], [], []
     tmp = Path(tempfile.mkdtemp())
     from imukin.workflow import run_marker_ik_setup
-    for r in range(max(a.repeats, a.opensim_repeats)):
-        if r < a.repeats:
+    per = max(1, a.repeats // a.opensim_repeats)
+    for r in range(a.opensim_repeats):
+        d = tmp / f"os{r}"
+        d.mkdir()
+        os_tool.append(opensim_tool(osim, SETUP.read_text(), d))
+        os_solver.append(opensim_solver(osim, st, *st.time_range)[0])
+        for _ in range(per):
             t1 = time.perf_counter()
             res = ik.solve(t[sel], P[sel], names)
             batch.append(time.perf_counter() - t1)
-        if r < a.opensim_repeats:
-            d = tmp / f"os{r}"
-            d.mkdir()
-            os_tool.append(opensim_tool(osim, SETUP.read_text(), d))
-            os_solver.append(opensim_solver(osim, st, *st.time_range)[0])
-            e = tmp / f"im{r}"
+        s = ik.streaming(marker_names=names)
+        for i in range(i0, i1 + 1):
             t1 = time.perf_counter()
-            run_marker_ik_setup(SETUP, results_dir=e)
-            e2e.append(time.perf_counter() - t1)
-    s = ik.streaming(marker_names=names)
-    s.update(P[i0])
-    lat = []
-    for i in range(i0, i1 + 1):
+            s.update(P[i])
+            lat.append(time.perf_counter() - t1)
+        e = tmp / f"im{r}"
         t1 = time.perf_counter()
-        s.update(P[i])
-        lat.append(time.perf_counter() - t1)
+        run_marker_ik_setup(SETUP, results_dir=e)
+        e2e.append(time.perf_counter() - t1)
     ref = read_mot(tmp / "os0" / "out.mot")
     err = read_mot(tmp / "os0" / "subject01_ik_marker_errors.sto")
     shutil.rmtree(tmp)
@@ -142,7 +140,7 @@ def main():
           f"{statistics.median(os_solver):.3f} | {fps_solver:,.0f} | 1 |")
     print(f"| imukin MarkerIK.solve, batch (median of {len(batch)}) | {statistics.median(batch):.4f} | {fps_b:,.0f} | "
           f"{fps_b / fps_solver:,.0f}x |")
-    print(f"| imukin streaming update(), per frame | median {np.median(lat) * 1e3:.3f} ms, p99 "
+    print(f"| imukin streaming update(), per frame ({len(lat)} frames) | median {np.median(lat) * 1e3:.3f} ms, p99 "
           f"{np.percentile(lat, 99) * 1e3:.3f} ms | {fps_s:,.0f} | {fps_s / fps_solver:,.0f}x |")
     if e2e:
         print(f"| imukin run_marker_ik_setup, whole run (`imukin opensim ik`, median of {len(e2e)}) | "

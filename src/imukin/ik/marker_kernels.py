@@ -318,8 +318,11 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
             break
         for k in range(nf):
             q[free[k]] = xn[k]
-        # the trial point's cost first; its derivatives only when the step is taken and more are needed
-        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, Dn, errn, locn, 0)
+        # derivatives at the trial point only when another step will follow it: none after a step below tol;
+        # on a warm start the Hessian of the frame's start serves the next steps (chord Newton, refreshed every
+        # third step); a cold start takes a fresh one each step
+        mode = 0 if step < tol else (2 if (not lagged or fresh >= 2) else 1)
+        cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, Dn, errn, locn, mode)
         if cn <= cost:
             dec = cost - cn
             cost = cn
@@ -330,15 +333,18 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
                 for r in range(3):
                     loc_out[i, r] = locn[i, r]
             lam = max(lam * 0.2, 1e-12)
-            if step < tol or dec <= 1e-22 * (1.0 + cost):
+            if mode == 0 or dec <= 1e-22 * (1.0 + cost):
                 break
-            # a warm start is close: the Hessian of the frame's start serves its later steps (chord Newton,
-            # refreshed every third step); a cold start takes a fresh one each step
-            fresh += 1
-            mode = 2 if (not lagged or fresh >= 3) else 1
+            for k in range(nf):
+                g[k] = gn[k]
             if mode == 2:
                 fresh = 0
-            evaluate(q, free, obs, valid, w, *args, g, H, D, errn, locn, mode)
+                for k in range(nf):
+                    D[k] = Dn[k]
+                    for l in range(nf):
+                        H[k, l] = Hn[k, l]
+            else:
+                fresh += 1
         else:
             for k in range(nf):
                 q[free[k]] = x[k]
@@ -359,10 +365,16 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                    cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, max_iter, tol, q_out, err_out, loc_out, cost_out,
                    it_out):
     """Frames in order, each warm-started from the previous solution (OpenSim's Assembler.track), extrapolated
-    linearly from the two before it (fewer iterations; the minimum found is the same); held coordinates stay."""
+    from the frames before it (quadratic through three, linear through two: fewer iterations, the same
+    minimum); held coordinates stay."""
     q = q0.copy()
     for i in range(obs_all.shape[0]):
-        if i >= 2:
+        if i >= 3:
+            for k in range(free.shape[0]):
+                if not hold_all[i, k]:
+                    c = free[k]
+                    q[c] = min(max(3.0 * (q_out[i - 1, c] - q_out[i - 2, c]) + q_out[i - 3, c], lb[k]), ub[k])
+        elif i >= 2:
             for k in range(free.shape[0]):
                 if not hold_all[i, k]:
                     c = free[k]
