@@ -396,7 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("ik", help="orientation IK on a calibrated model (or marker IK with --markers)")
     c.add_argument("--model", required=True, metavar="OSIM", help="model calibrated by imukin calibrate")
-    c.add_argument("--orientations", metavar="FILE", help="orientations (.sto or any IMU file)")
+    c.add_argument("--orientations", metavar="FILE",
+                   help="orientations (.sto or any IMU file); required unless --markers (default: none)")
     _opensim_cli.add_ik_marker_options(c)
     c.add_argument("--sensor-to-opensim", nargs=3, type=float, metavar=("RX", "RY", "RZ"),
                    help="rotation of the data into OpenSim's frame, space-fixed X-Y-Z [deg] (default: the "

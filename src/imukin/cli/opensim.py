@@ -73,7 +73,7 @@ def register(sub) -> None:
     c = gs.add_parser("ik", help="InverseKinematicsTool setup (marker IK) -> .mot, _ik_marker_errors.sto "
                                  "(and _ik_model_marker_locations.sto)")
     c.add_argument("setup", metavar="SETUP.xml", help="OpenSim InverseKinematicsTool setup file")
-    c.add_argument("--model", metavar="OSIM", help="model in place of the setup's <model_file>")
+    c.add_argument("--model", metavar="OSIM", help="model in place of the setup's <model_file> (default: <model_file>)")
     c.add_argument("--results-dir", metavar="DIR",
                    help="folder for every output, the .mot included (default: the setup's <results_directory>, "
                         "the .mot where <output_motion_file> says, both relative to the setup file as in OpenSim)")
@@ -86,7 +86,7 @@ def add_ik_marker_options(c) -> None:
     """``imukin ik``'s marker mode: --markers, --tasks, --json."""
     c.add_argument("--markers", metavar="TRC",
                    help="marker IK: marker trajectories (.trc or .c3d) instead of --orientations; writes -o .mot "
-                        "and <name>_marker_errors.sto beside it")
+                        "and <name>_marker_errors.sto beside it (default: none, orientation IK)")
     c.add_argument("--tasks", metavar="XML",
                    help="with --markers: an IKTaskSet (marker weights, coordinate tasks) or an InverseKinematicsTool "
                         "setup whose IKTaskSet is used (default: every model marker in the data, weight 1)")
