@@ -307,3 +307,88 @@ def test_bad_input(synthetic):
     keep = [k for k, m in enumerate(names) if not m.startswith("L.")]
     with pytest.raises(InputError, match="too few markers remain"):
         ik.solve(t, P[:, keep], [names[k] for k in keep])
+
+
+# ------------------------------------------------------------------ another model: couplers, locks, bounds
+@pytest.fixture(scope="module")
+def rajagopal(opensim, tmp_path_factory):
+    """Rajagopal 2015 (knee couplers, locked subtalar/mtp/wrists, clamped ranges) with three markers added on
+    every body through OpenSim's API, and a synthetic 20-frame trial written as a TRC (2 mm noise, one marker
+    missing on one frame)."""
+    from tests.conftest import EXAMPLE
+    from imukin.io.markers import MarkerTable, write_trc
+    tmp = tmp_path_factory.mktemp("rajagopal")
+    m = opensim.Model(str(need(EXAMPLE / "Rajagopal_2015.osim")))
+    rng = np.random.default_rng(3)
+    bodies = [m.getBodySet().get(i).getName() for i in range(m.getBodySet().getSize())]
+    for b in bodies:
+        for k in range(3):
+            loc = rng.normal(0, 0.07, 3)
+            m.addMarker(opensim.Marker(f"{b}_{k}", m.getBodySet().get(b), opensim.Vec3(*loc)))
+    m.finalizeConnections()
+    m.printToXML(str(tmp / "model.osim"))
+    model = load_osim(tmp / "model.osim")
+    q = np.tile(model.default_q, (20, 1))
+    ph = np.linspace(0, 2 * np.pi, 20)
+    for i, c in enumerate(model.coordinates):
+        if c.locked or i in {cp.dependent for cp in model.couplers}:
+            continue
+        lo, hi = (c.range if c.clamped else (-1.0, 1.0))
+        mid, amp = 0.5 * (lo + hi), 0.25 * (hi - lo)
+        q[:, i] = mid + amp * np.sin(ph + i) if c.motion_type == "rotational" else q[:, i] + 0.05 * np.sin(ph + i)
+    q = model.complete(q)
+    P = model.marker_positions(q) + rng.normal(0, 2e-3, (20, len(model.markers), 3))
+    P[7, 5] = np.nan
+    write_trc(MarkerTable(np.arange(20) / 100, model.marker_names, P, 100.0), tmp / "trial.trc", units="mm")
+    return model, tmp
+
+
+def _rajagopal_setup(tmp, cw: str, name: str) -> str:
+    tasks = "".join(f'<IKMarkerTask name="{mk}"><apply>true</apply><weight>{1 + (k % 3)}</weight></IKMarkerTask>'
+                    for k, mk in enumerate(load_osim(tmp / "model.osim").marker_names))
+    return (f'<?xml version="1.0" encoding="UTF-8" ?><OpenSimDocument Version="40000">'
+            f'<InverseKinematicsTool name="{name}"><model_file>{tmp / "model.osim"}</model_file>'
+            f'<constraint_weight>{cw}</constraint_weight><accuracy>1e-9</accuracy>'
+            f'<IKTaskSet><objects>{tasks}</objects></IKTaskSet><marker_file>{tmp / "trial.trc"}</marker_file>'
+            f'<time_range>0 0.19</time_range><output_motion_file>{tmp / (name + ".mot")}</output_motion_file>'
+            f'<results_directory>{tmp / name}</results_directory>'
+            f'</InverseKinematicsTool></OpenSimDocument>')
+
+
+@pytest.mark.parametrize("cw", ["Inf", "10"])
+def test_rajagopal_couplers_locks_and_bounds_against_opensim(rajagopal, opensim, cw):
+    """Strict constraints (locked coordinates exact, knee_beta through its coupler) and a finite constraint
+    weight (both as penalties), against OpenSim 4.6 run to its minimum, on a model with clamped ranges."""
+    from imukin.workflow import run_marker_ik_setup
+    model, tmp = rajagopal
+    name = f"raj_{cw}"
+    (tmp / f"{name}.xml").write_text(_rajagopal_setup(tmp, cw, name))
+    (tmp / name).mkdir()
+    assert opensim.InverseKinematicsTool(str(tmp / f"{name}.xml")).run()
+    ref = read_mot(tmp / f"{name}.mot")
+    (tmp / f"{name}.mot").unlink()
+    out = run_marker_ik_setup(tmp / f"{name}.xml", results_dir=tmp / f"{name}_imukin")
+    assert any("1 marker(s) missing on some frames" in line for line in out.lines), out.lines
+    ours = read_mot(out.mot_path)
+    assert ours.labels == ref.labels
+    d = np.abs(ours.values - ref.values)   # each column in the unit OpenSim writes it (deg, m, rad for beta)
+    print(f"constraint_weight {cw}: max |imukin - OpenSim| {d.max():.2e} ({ref.labels[int(np.argmax(d.max(axis=0)))]})")
+    assert d.max() < 5e-4, ref.labels[int(np.argmax(d.max(axis=0)))]  # 1.8e-4 measured
+    rot = out.result.rotational
+    q_ref = np.column_stack([np.radians(ref.column(c)) if rot[k] else ref.column(c)
+                             for k, c in enumerate(model.coordinate_names)])
+    from imukin.ik.markers import MarkerIK, MarkerIKSettings
+    ik = MarkerIK(model, read_marker_ik_setup(tmp / f"{name}.xml").marker_weights,
+                  settings=MarkerIKSettings(constraint_weight=float(cw.replace("Inf", "inf"))))
+    tab = read_trc(tmp / "trial.trc")
+    c_ref = ik.cost(q_ref, tab.positions_m, tab.names)
+    assert np.all(out.result.cost <= c_ref + COST_MARGIN)
+    k = model.coord_index("knee_angle_r_beta")
+    if cw == "Inf":   # exact: locks at their default, beta on its coupler
+        for c in ("subtalar_angle_r", "mtp_angle_l", "wrist_flex_r"):
+            assert np.all(out.result.q[:, model.coord_index(c)] == model.default_q[model.coord_index(c)])
+        np.testing.assert_allclose(out.result.q[:, k], model.complete(out.result.q)[:, k], atol=1e-12)
+    else:             # penalised: they give a little, as in OpenSim (which the comparison above matched)
+        assert np.abs(out.result.q[:, k] - model.complete(out.result.q)[:, k]).max() > 1e-8
+        j = model.coord_index("subtalar_angle_r")
+        assert np.abs(out.result.q[:, j] - model.default_q[j]).max() > 1e-6
