@@ -535,6 +535,16 @@ class MarkerIK:
                               valid, cost, its, [self.model.coordinates[i].name for i in self.free], held,
                               list(self.unobserved), at_limits, notes)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the numba kernels, on the model's own markers in its default pose, so that a timed
+        solve afterwards measures solving only."""
+        names = list(self.marker_weights)
+        P = self.model.marker_positions(np.repeat(self.q_start[None], 3, axis=0), names)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self.solve(np.arange(3) / 100.0, P, names)
+            self.streaming(marker_names=names).update(P[0])
+
     def _at_limits(self, q: np.ndarray) -> dict[str, int]:
         out = {}
         for k, i in enumerate(self.free):
