@@ -184,3 +184,26 @@ def test_markers_missing_from_the_whole_trial(trial, capsys):
     t.write_text(drop(t.read_text()))
     err = _bad(trial, capsys)
     assert "too few markers remain" in err and "knee_angle_r" in err
+
+
+def test_coordinate_task_from_file(trial, capsys):
+    """value_type from_file: the coordinate_file (degrees) interpolated at the marker frames, in radians."""
+    shutil.copy(GAIT / "subject01_walk1_ik.mot", trial / "coords.mot")
+    p = trial / "subject01_Setup_IK.xml"
+    text = p.read_text().replace("<coordinate_file></coordinate_file>", "<coordinate_file>coords.mot</coordinate_file>")
+    task = ('<IKCoordinateTask name="knee_angle_r"><apply>true</apply><weight>100000</weight>'
+            '<value_type>from_file</value_type><value>0</value></IKCoordinateTask>')
+    p.write_text(text.replace("</objects>", task + "</objects>", 1))
+    rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "r"], capsys)
+    assert rc == 0, err
+    ours = read_mot(trial / "r" / "subject01_walk1_ik.mot")
+    coords = read_mot(trial / "coords.mot")
+    # held on the file's values [deg] by the heavy task, interpolated at the TRC's times (0.417 s against the
+    # file's 0.41667 s: 0.1 deg apart on the swinging knee, so a sample-for-sample copy would fail this)
+    file_knee = np.interp(ours.time_s, coords.time_s, coords.column("knee_angle_r"))
+    assert np.abs(ours.column("knee_angle_r") - file_knee).max() < 0.03   # quintic, not linear, between samples
+    assert np.abs(ours.column("knee_angle_r") - coords.column("knee_angle_r")).max() > 0.05
+    # from_file without a coordinate_file: an error naming the task
+    p.write_text(p.read_text().replace("<coordinate_file>coords.mot</coordinate_file>", "<coordinate_file />"))
+    rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "r2"], capsys)
+    assert rc == 2 and "knee_angle_r" in err and "from_file" in err

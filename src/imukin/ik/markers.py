@@ -540,10 +540,13 @@ class MarkerIK:
         solve afterwards measures solving only."""
         names = list(self.marker_weights)
         P = self.model.marker_positions(np.repeat(self.q_start[None], 3, axis=0), names)
+        series = [t for _, t in self._qt if t.values is not None and len(t.values)]
+        t0 = max([float(np.asarray(t.time_s)[0]) for t in series] + [0.0])
+        t1 = min([float(np.asarray(t.time_s)[-1]) for t in series] + [t0 + 0.02])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            self.solve(np.arange(3) / 100.0, P, names)
-            self.streaming(marker_names=names).update(P[0])
+            self.solve(np.linspace(t0, max(t0, t1), 3), P, names)
+            self.streaming(marker_names=names, time_s=t0).update(P[0])
 
     def _at_limits(self, q: np.ndarray) -> dict[str, int]:
         out = {}
