@@ -48,8 +48,8 @@ def test_setup_reader():
 
 
 @pytest.mark.parametrize("old,new,match", [
-    ("<constraint_weight>20</constraint_weight>", "<constraint_wieght>20</constraint_wieght>", r"unknown element <constraint_wieght>.*did you mean "
-                                                   r"<constraint_weight>"),
+    ("<constraint_weight>20</constraint_weight>", "<constraint_wieght>20</constraint_wieght>",
+     r"unknown element <constraint_wieght>.*did you mean <constraint_weight>"),
     ("<weight>0.5</weight>", "<wieght>0.5</wieght>", r"unknown element <wieght> in <IKMarkerTask>.*<weight>"),
     ("<value_type>default_value</value_type>", "<value_type>default</value_type>",
      r"<value_type> 'default' is not one of"),

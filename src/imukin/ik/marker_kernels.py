@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from imukin.ik.kernels import (OP_FIXED, OP_ROT, OP_TRANS, _axis_rot, _copy33, _matmul3, apply_couplers, fn_eval,
+from imukin.ik.kernels import (OP_FIXED, OP_ROT, _axis_rot, _copy33, _matmul3, apply_couplers, fn_eval,
                                fn_eval2, lm_step)
 
 
