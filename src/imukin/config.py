@@ -204,7 +204,8 @@ def _markers_settings(mk: dict, rel):
 
 def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
     """The IMU stages of [trial] (read, fusion, calibration, ik), the calibrated model and the .mot."""
-    from imukin.workflow import native_calibrate, native_ik, native_ik_paths  # lazy: the config is checked before the numba stages load
+    # lazy: the config is checked before the numba stages load
+    from imukin.workflow import native_calibrate, native_ik, native_ik_paths
     tr, cal, ik = cfg["trial"], cfg.get("calibration", {}), cfg.get("ik", {})
     mapped = _mapped_trial_names(tr, rel) if "mapping" in tr else None
     model = rel(tr["model"])

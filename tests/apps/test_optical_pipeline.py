@@ -279,8 +279,8 @@ def _one_line_error(rc, so, se, *words):
 
 def test_missing_setup_file_is_one_line(tmp_path):
     out = tmp_path / "out"
-    rc, so, se = run("opensim", "pipeline", "--scale", tmp_path / "nope.xml", "--ik", need(GAIT / "subject01_Setup_IK.xml"),
-                     "-o", out)
+    rc, so, se = run("opensim", "pipeline", "--scale", tmp_path / "nope.xml",
+                     "--ik", need(GAIT / "subject01_Setup_IK.xml"), "-o", out)
     _one_line_error(rc, so, se, "nope.xml", "not found")
     assert not out.exists()
 

@@ -26,7 +26,8 @@ _MANIFEST_VERSION = 1
 def file_digest(path: Path) -> str:
     """SHA-256 of a file, or of a folder's regular files (names and contents, not recursive: a reader's folder)."""
     h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(f for f in path.iterdir() if f.is_file() and not f.name.startswith("."))
+    files = [path] if path.is_file() else sorted(
+        f for f in path.iterdir() if f.is_file() and not f.name.startswith("."))
     for f in files:
         if path.is_dir():
             h.update(f.name.encode() + b"\0")
