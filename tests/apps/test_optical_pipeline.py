@@ -340,3 +340,13 @@ def test_time_range_outside_the_trial_is_refused_before_any_stage(tmp_path):
     rc, so, se = _pipeline(d, out)
     _one_line_error(rc, so, se, "5-6 s", "outside", "subject01_walk1.trc")
     assert not out.exists()
+
+
+def test_two_stages_writing_one_file_are_refused(tmp_path):
+    """The static trial given as the walking trial too: both fills would write subject01_walk1_filled.trc."""
+    d = _subject(tmp_path / "s")
+    cfg = _toml(tmp_path, f'[markers]\nscale_setup = "{d / "subject01_Setup_Scale.xml"}"\n'
+                          f'ik_setup = "{d / "subject01_Setup_IK.xml"}"\nstatic = "{d / "subject01_walk1.trc"}"\n')
+    rc, so, se = run("run", cfg)
+    _one_line_error(rc, so, se, "fill-static", "fill-trial", "subject01_walk1_filled.trc")
+    assert not (tmp_path / "results").exists()

@@ -331,6 +331,12 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike) -> OpticalPlan:
 
     iset = {"time_range": [float(x) for x in run_ik.time_range], "mot": mot.name}
     stages.append(Stage("marker-ik", ik_inputs, iset, ik_outs, do_ik))
+    seen: dict[str, str] = {}
+    for st in stages:   # two stages writing one file would overwrite each other's output
+        for p in st.outputs:
+            if seen.setdefault(p.name, st.name) != st.name:
+                raise ConfigError(f"stages {seen[p.name]} and {st.name} would both write {p.name} in {odir}",
+                                  hint="give the trials (or the setups' output files) different names")
     return OpticalPlan(stages, final_model, mot, errors, plot, summary, reports)
 
 
