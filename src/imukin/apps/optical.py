@@ -147,8 +147,9 @@ def _in(odir: Path, p: Path | None) -> Path | None:
     return None if p is None else odir / Path(p).name
 
 
-def optical_stages(s: OpticalSettings, odir: str | os.PathLike) -> OpticalPlan:
-    """The stages of the chain into ``odir`` (nothing run, nothing written). Every input is checked first:
+def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None) -> OpticalPlan:
+    """The stages of the chain into ``odir`` (nothing run, nothing written; ``progress``: the CLI's reporter,
+    given to the IK). Every input is checked first:
     files exist, the setups read, the fill settings are valid, and the IK's marker tasks name markers of the
     model and of the trial (closest names otherwise), so a bad input is refused before any stage runs."""
     from imukin.io.marker_setup import MarkerIKSetup, read_ik_task_set, read_marker_ik_setup
@@ -318,7 +319,7 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike) -> OpticalPlan:
         from imukin.workflow import run_marker_ik_setup
         with output_group():
             out = run_marker_ik_setup(run_ik, ik_model if ik_model is not None else ik_model_path, odir,
-                                      overwrite=True)
+                                      overwrite=True, progress=progress)
             res = out.result
             plot_marker_errors(res.time_s, res.rms_m, res.max_m, plot, title=f"{ik_setup.name}: marker error")
             doc = {"markers": list(res.marker_names), "frames": res.n_frames,
@@ -404,13 +405,13 @@ def summary_lines(sm: dict) -> list[str]:
 
 
 def run_optical_pipeline(settings: OpticalSettings, output_dir, *, overwrite: bool = False,
-                         rerun: str | None = None) -> OpticalRunResult:
+                         rerun: str | None = None, progress=None) -> OpticalRunResult:
     """``imukin opensim pipeline``: build the stages (all inputs checked), run them resumably into
     ``output_dir`` (``imukin-run.json``), and summarise."""
     odir = Path(output_dir)
     if odir.exists() and not odir.is_dir():
         raise ConfigError("the output folder is a file", path=odir)
-    plan = optical_stages(settings, odir)
+    plan = optical_stages(settings, odir, progress=progress)
     cmd = rerun or f"imukin opensim pipeline ... -o {odir}"
     lines, man = run_stages(plan.stages, odir, cmd, overwrite=overwrite, rerun=cmd,
                             what="`imukin opensim pipeline`")

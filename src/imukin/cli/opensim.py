@@ -88,7 +88,7 @@ def register(sub) -> None:
     c = gs.add_parser("pipeline", help="the optical chain: static trial -> fill -> scale -> trial -> fill -> marker "
                                        "IK -> .mot, errors, error plot, summary (resumable)")
     opensim_pipeline.add_arguments(c)
-    c.set_defaults(func=opensim_pipeline.run)
+    c.set_defaults(func=opensim_pipeline.run, progress_unit="frames")
 
 
 def add_ik_marker_options(c) -> None:

@@ -58,7 +58,7 @@ def run(a) -> list[str]:
         + (["--max-gap-frames", str(a.max_gap_frames)] if a.max_gap_frames != 20 else []) \
         + (["--segments", a.segments] if a.segments else []) + (["--fill-ends"] if a.fill_ends else [])
     cmd = " ".join(["imukin opensim pipeline"] + opts)
-    res = run_optical_pipeline(s, a.output, overwrite=a.overwrite, rerun=cmd)
+    res = run_optical_pipeline(s, a.output, overwrite=a.overwrite, rerun=cmd, progress=getattr(a, "progress", None))
     if a.json:
         print("\n".join(res.lines), file=sys.stderr, flush=True)
         return [json.dumps(res.to_dict())]
