@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,21 +14,9 @@ from imukin.errors import ConfigError
 from imukin.io import read_mot
 from imukin.io.marker_setup import read_ik_task_set, read_marker_ik_setup
 from tests.conftest import SHARED, need
-from tests.ik.test_marker_ik import SHIPPED_MAX_DEG, SHIPPED_RMS_DEG, read_trc_throwaway
+from tests.ik.test_marker_ik import SHIPPED_MAX_DEG, SHIPPED_RMS_DEG
 
 GAIT = SHARED / "gait2354"
-
-
-@pytest.fixture(autouse=True)
-def marker_reader(monkeypatch):
-    """imukin.io.markers (the TRC/C3D readers) if this imukin has it, else the tests' few-line TRC reader."""
-    try:
-        import imukin.io.markers  # noqa: F401
-    except ImportError:
-        def fake(path):
-            t, names, P = read_trc_throwaway(need(path))
-            return SimpleNamespace(time_s=t, names=names, positions_m=P)
-        monkeypatch.setattr("imukin.workflow._read_marker_file", fake)
 
 
 @pytest.fixture
@@ -61,8 +48,8 @@ def test_setup_reader():
 
 
 @pytest.mark.parametrize("old,new,match", [
-    ("<constraint_weight>20</constraint_weight>", "<constraint_wieght>20</constraint_wieght>", r"unknown element <constraint_wieght>.*did you mean "
-                                                   r"<constraint_weight>"),
+    ("<constraint_weight>20</constraint_weight>", "<constraint_wieght>20</constraint_wieght>",
+     r"unknown element <constraint_wieght>.*did you mean <constraint_weight>"),
     ("<weight>0.5</weight>", "<wieght>0.5</wieght>", r"unknown element <wieght> in <IKMarkerTask>.*<weight>"),
     ("<value_type>default_value</value_type>", "<value_type>default</value_type>",
      r"<value_type> 'default' is not one of"),
@@ -197,3 +184,26 @@ def test_markers_missing_from_the_whole_trial(trial, capsys):
     t.write_text(drop(t.read_text()))
     err = _bad(trial, capsys)
     assert "too few markers remain" in err and "knee_angle_r" in err
+
+
+def test_coordinate_task_from_file(trial, capsys):
+    """value_type from_file: the coordinate_file (degrees) interpolated at the marker frames, in radians."""
+    shutil.copy(GAIT / "subject01_walk1_ik.mot", trial / "coords.mot")
+    p = trial / "subject01_Setup_IK.xml"
+    text = p.read_text().replace("<coordinate_file></coordinate_file>", "<coordinate_file>coords.mot</coordinate_file>")
+    task = ('<IKCoordinateTask name="knee_angle_r"><apply>true</apply><weight>100000</weight>'
+            '<value_type>from_file</value_type><value>0</value></IKCoordinateTask>')
+    p.write_text(text.replace("</objects>", task + "</objects>", 1))
+    rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "r"], capsys)
+    assert rc == 0, err
+    ours = read_mot(trial / "r" / "subject01_walk1_ik.mot")
+    coords = read_mot(trial / "coords.mot")
+    # held on the file's values [deg] by the heavy task, interpolated at the TRC's times (0.417 s against the
+    # file's 0.41667 s: 0.1 deg apart on the swinging knee, so a sample-for-sample copy would fail this)
+    file_knee = np.interp(ours.time_s, coords.time_s, coords.column("knee_angle_r"))
+    assert np.abs(ours.column("knee_angle_r") - file_knee).max() < 0.03   # quintic, not linear, between samples
+    assert np.abs(ours.column("knee_angle_r") - coords.column("knee_angle_r")).max() > 0.05
+    # from_file without a coordinate_file: an error naming the task
+    p.write_text(p.read_text().replace("<coordinate_file>coords.mot</coordinate_file>", "<coordinate_file />"))
+    rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "r2"], capsys)
+    assert rc == 2 and "knee_angle_r" in err and "from_file" in err
