@@ -80,6 +80,10 @@ def register(sub) -> None:
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.add_argument("--json", action="store_true", help=_JSON)
     c.set_defaults(func=cmd_opensim_ik, progress_unit="frames")
+    from imukin.cli import opensim_scale   # argparse and json only: keeps --help fast
+    c = gs.add_parser("scale", help="ScaleTool setup -> scaled .osim, applied ScaleSet, placed markers")
+    opensim_scale.add_arguments(c)
+    c.set_defaults(func=opensim_scale.run)
 
 
 def add_ik_marker_options(c) -> None:
