@@ -38,6 +38,11 @@ def precompile(fusion_methods=("imukin", "madgwick", "mahony", "ekf", "complemen
     times["ik"] = time.perf_counter() - t
     if log:
         log(f"IK kernels: {times['ik']:.1f} s")
+    t = time.perf_counter()
+    _marker_ik(model)
+    times["marker_ik"] = time.perf_counter() - t
+    if log:
+        log(f"marker IK kernels: {times['marker_ik']:.1f} s")
     from imukin.fusion import fuse
     rng = np.random.default_rng(0)
     gyr = rng.normal(0.0, 0.1, (100, 3))
@@ -51,6 +56,21 @@ def precompile(fusion_methods=("imukin", "madgwick", "mahony", "ekf", "complemen
         if log:
             log(f"fusion {m}: {times[m]:.1f} s")
     return times
+
+
+def _marker_ik(model) -> None:
+    """Two frames of marker IK (batch, both constraint modes, and streaming) on four markers per body."""
+    from imukin.ik.markers import MarkerIK, MarkerIKSettings
+    from imukin.model import Marker
+    offsets = np.array([[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.05], [0.03, -0.04, 0.02]])
+    markers = [Marker(f"{b}_{k}", f"/bodyset/{b}", o) for b in model.bodies for k, o in enumerate(offsets)]
+    mm = model.with_markers(markers)
+    names = mm.marker_names
+    pos = mm.marker_positions(np.repeat(mm.default_q[None], 2, axis=0))
+    for cw in (np.inf, 10.0):
+        ik = MarkerIK(mm, {n: 1.0 for n in names}, settings=MarkerIKSettings(constraint_weight=cw))
+        ik.solve(np.array([0.0, 0.01]), pos, names)
+    ik.streaming(marker_names=names).update(pos[0])
 
 
 def main() -> int:
