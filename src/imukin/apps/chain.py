@@ -55,8 +55,10 @@ from imukin.io.storage import MotWriter, StoWriter
 from imukin.model import load_osim
 from imukin.rotation import (axis_rotation, matrix_to_body_fixed_xyz, matrix_to_quat, quat_conj, quat_continuous,
                              quat_mul, quat_to_matrix)
+from imukin.io.table import MotionTable
 from imukin.signal.markers import fill_gaps
 from imukin.simulate.osim_xml import body, coordinate, fmt_vec, offset_frame, transform_axis
+from imukin.validate import compare
 
 __all__ = ["ChainSettings", "ChainTrial", "load_trial", "find_trials", "marker_orientations", "check_against_dataset",
            "estimate_lag", "chain_osim", "run_trial", "run_chain", "SEGMENTS", "HINGES", "IMU_SETS"]
@@ -439,8 +441,8 @@ def hinge_heading(R_parent: np.ndarray, R_child: np.ndarray, axis: np.ndarray, r
 
 
 def _heading(R: np.ndarray) -> np.ndarray:
-    """Heading [rad] of the x axis of R (N, 3, 3) projected on the horizontal plane... of R's rotation as a whole:
-    the yaw of the rotation's z-y-x decomposition."""
+    """Heading [rad] (N,) of rotations R (N, 3, 3) about the vertical: the yaw of their z-y-x decomposition (the
+    9D-minus-6D rotations it is used on are turns about vertical, so this is their whole angle)."""
     return np.arctan2(R[:, 1, 0], R[:, 0, 0])
 
 
@@ -484,8 +486,7 @@ def estimate_set(trial: ChainTrial, imu_set: str, settings: ChainSettings, model
 
 def score(rel_est: dict, rel_opt: dict, valid: dict, time_s: np.ndarray, skip_s: float) -> dict:
     """Per child segment: mean relative-orientation error [deg] (the authors' metric), over time >= skip_s and
-    the rows ``valid[child]``; per coordinate RMSE / bias / max [deg] of the joint angles. (A stop-gap for
-    imukin.validate.compare.)"""
+    the rows ``valid[child]``; per coordinate the :func:`imukin.validate.compare` statistics of the joint angles."""
     out = {"orientation_deg": {}, "angles": {}}
     ja_e, ja_o = joint_angles(rel_est), joint_angles(rel_opt)
     for c in PARENT:
@@ -493,13 +494,21 @@ def score(rel_est: dict, rel_opt: dict, valid: dict, time_s: np.ndarray, skip_s:
         if not k.any():
             raise InputError(f"nothing to score for {c} after {skip_s:g} s")
         out["orientation_deg"][c] = float(np.degrees(np.mean(_qangle(rel_est[c][k], rel_opt[c][k]))))
-    for name in COORDS:
-        c = name[:4]
-        k = valid[c] & (time_s >= skip_s)
-        e = np.degrees(ja_e[name][k] - ja_o[name][k])
-        e = (e + 180.0) % 360.0 - 180.0   # angles are compared modulo a whole turn
-        out["angles"][name] = {"rmse_deg": float(np.sqrt(np.mean(e ** 2))), "bias_deg": float(np.mean(e)),
-                               "max_deg": float(np.max(np.abs(e)))}
+    # joint angles through imukin.validate.compare: the clocks are already aligned (estimate_lag), so sync
+    # "none", no offset; the reference is NaN where not scored (before skip_s, optical gaps)
+    ref = np.full((time_s.size, len(COORDS)), np.nan)
+    tst = np.empty_like(ref)
+    for i, name in enumerate(COORDS):
+        k = valid[name[:4]] & (time_s >= skip_s)
+        e, o = np.degrees(ja_e[name]), np.degrees(ja_o[name])
+        ref[k, i] = o[k]
+        tst[:, i] = o + (e - o + 180.0) % 360.0 - 180.0   # angles agree modulo whole turns
+    res = compare(MotionTable(time_s, list(COORDS), tst, in_degrees=True, name="imu"),
+                  MotionTable(time_s, list(COORDS), ref, in_degrees=True, name="optical"), sync="none",
+                  offset="none")
+    for c in res.coordinates:
+        out["angles"][c.name] = {"rmse_deg": c.rmse, "bias_deg": c.bias, "max_deg": c.max_abs, "r": c.pearson_r,
+                                 "r2": c.r2, "loa_deg": [c.loa_low, c.loa_high], "n_frames": c.n_frames}
     h = [out["orientation_deg"][c] for c in HINGES]
     out["hinge_mean_deg"] = float(np.mean(h))
     out["n_scored"] = int(np.sum(valid["seg5"] & (time_s >= skip_s)))
@@ -513,6 +522,7 @@ class TrialResult:
     reason: str = ""
     figures: dict | None = None
     series: dict | None = None
+    rate_hz: float = float("nan")
 
 
 def run_trial(trial: ChainTrial, settings: ChainSettings | None = None, model=None) -> TrialResult:
@@ -541,7 +551,7 @@ def run_trial(trial: ChainTrial, settings: ChainSettings | None = None, model=No
                                 "calibration": est["calibration"]}
         series["sets"][imu_set] = {"time_s": t, "rel": est["rel"], "rel_9d": est["rel_9d"],
                                    "angles": joint_angles(est["rel"]), "optical_angles": joint_angles(rel_o)}
-    return TrialResult(trial.name, True, "", fig, series)
+    return TrialResult(trial.name, True, "", fig, series, trial.imu_rate_hz)
 
 
 # ------------------------------------------------------------------------------------------------ report
@@ -555,9 +565,9 @@ def _finite(x):
     return x
 
 
-def _write_rel(path: Path, t: np.ndarray, rel: dict, overwrite: bool) -> None:
+def _write_rel(path: Path, t: np.ndarray, rel: dict, rate_hz: float, overwrite: bool) -> None:
     names = list(PARENT)
-    with StoWriter(path, names, None, name="relative_orientations", overwrite=overwrite) as w:
+    with StoWriter(path, names, rate_hz, name="relative_orientations", overwrite=overwrite) as w:
         w.write(t, np.stack([rel[c] for c in names], axis=1))
 
 
@@ -635,8 +645,9 @@ def run_chain(root: str | Path, output: str | Path, settings: ChainSettings | No
                 (d / s).mkdir(parents=True, exist_ok=True)
                 (d / f"{s}_9d").mkdir(parents=True, exist_ok=True)
                 se = r.series["sets"][s]
-                _write_rel(d / s / "relative_orientations.sto", se["time_s"], se["rel"], overwrite)
-                _write_rel(d / f"{s}_9d" / "relative_orientations.sto", se["time_s"], se["rel_9d"], overwrite)
+                _write_rel(d / s / "relative_orientations.sto", se["time_s"], se["rel"], r.rate_hz, overwrite)
+                _write_rel(d / f"{s}_9d" / "relative_orientations.sto", se["time_s"], se["rel_9d"], r.rate_hz,
+                           overwrite)
                 _write_angles(d / s / "joint_angles.mot", se["time_s"], se["angles"], overwrite)
             se = r.series["sets"]["rigid"]
             _write_angles(d / "optical_joint_angles.mot", se["time_s"], se["optical_angles"], overwrite)

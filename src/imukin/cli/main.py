@@ -267,6 +267,11 @@ def cmd_bench_openaxes(a):
                         progress=a.progress)
 
 
+def cmd_bench_chain(a):
+    from imukin.apps.chain import run_chain
+    return run_chain(a.folder, a.output, as_json=a.json, overwrite=a.overwrite, progress=a.progress)
+
+
 def cmd_simulate(a):
     from imukin.simulate.cli_simulate import run_simulate
     from imukin.simulate.imu import SimulationSettings
@@ -453,6 +458,14 @@ def build_parser() -> argparse.ArgumentParser:
                                         "Vicon, through imukin validate's tables")
     add_dual_imu(c)
     c.set_defaults(func=cmd_bench_dual_imu)
+    c = bs.add_parser("chain", help="the real 5-segment chain of the RING data: IMU relative orientations and "
+                                     "joint angles against the optical markers")
+    c.add_argument("folder", metavar="DIR", help="the chain data folder (trial folders with omc.csv, imu_rigid.csv, "
+                                                 "imu_nonrigid.csv), or one trial folder")
+    c.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    c.add_argument("--json", action="store_true", help=_JSON)
+    c.set_defaults(func=cmd_bench_chain, progress_unit="trials")
 
     c = bs.add_parser("openaxes", help="the real UR5 robot arm of the OpenAXES dataset: hinge angle from two IMUs "
                                        "against the encoders, per scenario (docs/validation.md)")
