@@ -23,7 +23,8 @@ Per trial:
    point the same way in the world seen from both segments: a windowed least-squares rotation about vertical,
    ``heading_window_s``), chained outward from ``seg2``; ``seg1`` (on the spherical joint, whose relative heading
    no 6D signal fixes) from the magnetometers (``spherical_heading="mag"``: the 9D-minus-6D heading of ``seg1``
-   against that of ``seg2``, smoothed over ``mag_window_s``) or left as fused (``"none"``);
+   against that of ``seg2``, smoothed over ``mag_window_s``) or left as fused (``"none"``); ``"auto"`` (default)
+   uses the magnetometers only when both look calibrated (|mag| nearly constant);
 4. orientation IK (:class:`imukin.ik.OrientationIK`) on the chain model of :func:`chain_osim` (hinges about the
    dataset's axes): joint angles, and each segment's orientation relative to its parent from them;
 5. scores after ``skip_s`` on the rows where both segments are optically tracked (no gap): per joint the mean angle
@@ -77,17 +78,19 @@ class ChainSettings:
     """One set of settings for every trial (docs/validation.md, "RING chain").
 
     fusion: 6D :func:`imukin.fusion.fuse` method (with ``fusion_params``); fusion_9d: the plain 9D variant scored
-    beside; heading_window_s: Gaussian sigma [s] of the hinge heading fit; spherical_heading: ``"mag"`` or
-    ``"none"`` (see the module docstring); mag_window_s: sigma [s] of its smoothing; max_lag_s: clock-offset
+    beside; heading_window_s: Gaussian sigma [s] of the hinge heading fit; spherical_heading: ``"mag"``,
+    ``"none"`` or ``"auto"`` (the magnetometers when both of seg1's and seg2's have an |mag| spread, IQR over median,
+    of at most ``max_mag_spread``; see the module docstring); mag_window_s: sigma [s] of its smoothing; max_lag_s: clock-offset
     search range; skip_s: start of the scored span [s]; max_gap_frames: longest optical gap filled.
     """
 
-    fusion: str = "vqf-offline"
+    fusion: str = "imukin-offline"
     fusion_params: dict = field(default_factory=dict)
-    fusion_9d: str = "vqf-offline"
+    fusion_9d: str = "imukin-offline"
     heading_window_s: float = 4.0
-    spherical_heading: str = "mag"
+    spherical_heading: str = "auto"
     mag_window_s: float = 10.0
+    max_mag_spread: float = 0.25
     max_lag_s: float = 0.1
     skip_s: float = 5.0
     max_gap_frames: int = 20
@@ -446,6 +449,13 @@ def _heading(R: np.ndarray) -> np.ndarray:
     return np.arctan2(R[:, 1, 0], R[:, 0, 0])
 
 
+def _mag_spread(mag: np.ndarray) -> float:
+    """Interquartile range of |mag| over its median: ~0 for a calibrated magnetometer in a homogeneous field."""
+    n = np.linalg.norm(mag, axis=1)
+    q25, q50, q75 = np.percentile(n, [25, 50, 75])
+    return float((q75 - q25) / q50) if q50 > 0 else float("inf")
+
+
 def estimate_set(trial: ChainTrial, imu_set: str, settings: ChainSettings, model) -> dict:
     """The IMU pipeline of one set: {"q": {seg: (N, 4) in the common earth frame}, "ik": IKResult, "rel": relative
     orientations from IK, "rel_9d": from plain 9D fusion, "calibration": figures}."""
@@ -460,16 +470,19 @@ def estimate_set(trial: ChainTrial, imu_set: str, settings: ChainSettings, model
     for s in ("seg3", "seg4", "seg5"):
         delta[s] = hinge_heading(R[PARENT[s]], R6[s], HINGES[s], rate, st.heading_window_s)
         R[s] = _rz(delta[s]) @ R6[s]
-    if st.spherical_heading == "mag":
+    mag_spread = {s: _mag_spread(trial.imu[imu_set][s]["mag"]) for s in ("seg1", "seg2")}
+    use_mag = st.spherical_heading == "mag" or (
+        st.spherical_heading == "auto" and max(mag_spread.values()) <= st.max_mag_spread)
+    if st.spherical_heading not in ("auto", "mag", "none"):
+        raise InputError(f"spherical_heading={st.spherical_heading!r} must be 'auto', 'mag' or 'none'")
+    if use_mag:
         # magnetometer heading of seg1 against seg2: the 9D-minus-6D heading offset of each, differenced, smoothed
         h = [np.unwrap(_heading(np.einsum("nij,nkj->nik", R9[s], R6[s]))) for s in ("seg1", "seg2")]
         sg = st.mag_window_s * rate
         dh = h[0] - h[1]
         delta["seg1"] = np.arctan2(_smooth(np.sin(dh), sg), _smooth(np.cos(dh), sg))
-    elif st.spherical_heading == "none":
-        delta["seg1"] = np.zeros(R6["seg1"].shape[0])
     else:
-        raise InputError(f"spherical_heading={st.spherical_heading!r} must be 'mag' or 'none'")
+        delta["seg1"] = np.zeros(R6["seg1"].shape[0])
     R["seg1"] = _rz(delta["seg1"]) @ R6["seg1"]
     time_s = np.arange(R["seg1"].shape[0]) / rate
     names = [f"{s}_imu" for s in SEGMENTS]
@@ -477,6 +490,8 @@ def estimate_set(trial: ChainTrial, imu_set: str, settings: ChainSettings, model
     Rb, _ = model.forward_kinematics(ik.q, list(SEGMENTS))
     qb = {s: matrix_to_quat(Rb[:, i]) for i, s in enumerate(SEGMENTS)}
     calib = {"fusion": st.fusion, "mounting": "identity (arm.xml IMU bodies)",
+             "seg1_heading": "magnetometers" if use_mag else "as fused (6D)",
+             "mag_spread": mag_spread,
              "heading_offset_range_deg": {s: float(np.degrees(np.ptp(d))) for s, d in delta.items()},
              "ik_mean_error_deg": float(np.degrees(np.nanmean(ik.errors_rad)))}
     return {"q": qb, "ik": ik, "rel": _relative(qb), "rel_9d": _relative({s: matrix_to_quat(R9[s])
