@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from imukin.apps.chain import (COORDS, HINGES, PARENT, SEGMENTS, ChainSettings, chain_osim, check_against_dataset,
-                               load_trial, marker_orientations, run_chain, run_trial)
+                               estimate_lag, hinge_heading, load_trial, marker_orientations, run_chain, run_trial)
 from imukin.cli.main import main
 from imukin.errors import InputError
 from imukin.model import load_osim
@@ -128,6 +128,33 @@ def test_marker_orientations_against_the_dataset_quaternions(trial1):
         assert np.median(e_fill) < 3.5 and np.mean(e_fill) < 0.8 * np.mean(e_slerp), (s, np.median(e_fill))
 
 
+def test_hinge_heading_recovers_a_known_heading_offset():
+    n = 800
+    Rp = Rotation.random(n, random_state=5)
+    theta = np.linspace(0, 6, n)
+    delta = 0.4 * np.sin(np.linspace(0, 2, n)) + 1.0       # the child's earth frame turned by -delta about vertical
+    for j in HINGES.values():
+        Rc = Rotation.from_rotvec(-delta[:, None] * [0, 0, 1]) * Rp * Rotation.from_rotvec(theta[:, None] * j)
+        d = hinge_heading(Rp.as_matrix(), Rc.as_matrix(), j, rate_hz=40.0, window_s=1e-6)
+        assert np.max(np.abs(d - delta)) < 1e-9
+
+
+def test_clock_offset_follows_a_known_shift(trial1):
+    """Dropping the first two IMU samples (50 ms at 40 Hz) must move the estimated offset by +50 ms."""
+    q, gap, _ = marker_orientations(trial1)
+    lag0, r0 = estimate_lag(trial1, q, gap, "rigid", 0.1)
+    cut = load_trial(trial1.files["omc"].rsplit("/", 1)[0])
+    for s in SEGMENTS:
+        for c in ("acc", "gyr", "mag"):
+            cut.imu["rigid"][s][c] = cut.imu["rigid"][s][c][2:]
+    lag1, r1 = estimate_lag(cut, q, gap, "rigid", 0.1)
+    assert r0 > 0.99 and r1 > 0.99
+    assert abs((lag1 - lag0) - 0.050) < 0.002, (lag0, lag1)
+    # beyond the search range: refused, not a silent wrong lag
+    with pytest.raises(InputError, match="search limit"):
+        estimate_lag(cut, q, gap, "rigid", 0.04)
+
+
 # ------------------------------------------------------------------------------------------------ targets
 def _optical_at(trial, imu_time_s, lag_s):
     """The dataset's own quaternions (not ours) slerped onto IMU time + lag, and their tracked rows."""
@@ -207,10 +234,22 @@ def test_bad_trials_each_one_line_and_the_others_run(tmp_path, capsys):
     _copy_trial(root / "d_length")
     p = root / "d_length" / "imu_nonrigid.csv"
     p.write_text("\n".join(p.read_text().splitlines()[:-40]) + "\n")
+    _copy_trial(root / "e_short")                  # the optical file covers 10 s less than the IMUs
+    p = root / "e_short" / "omc.csv"
+    p.write_text("\n".join(p.read_text().splitlines()[:-300]) + "\n")
+    _copy_trial(root / "f_marker_nan")             # a marker NaN where the segment is tracked
+    p = root / "f_marker_nan" / "omc.csv"
+    lines = p.read_text().splitlines()
+    cells = lines[1003].split(",")
+    cells[0] = ""
+    lines[1003] = ",".join(cells)
+    p.write_text("\n".join(lines) + "\n")
     with pytest.warns(UserWarning) as rec:
         run_chain(root, tmp_path / "out")
     msgs = [str(w.message) for w in rec]
-    assert len(msgs) == 3
+    assert len(msgs) == 5
+    assert "e_short" in msgs[3] and "not cover the same recording" in msgs[3]
+    assert "f_marker_nan" in msgs[4] and "seg1 marker NaN in 1 row" in msgs[4] and "line 1004" in msgs[4]
     assert "b_missing" in msgs[0] and "file missing: imu_nonrigid.csv" in msgs[0]
     assert "c_nan" in msgs[1] and "NaN" in msgs[1] and "from line 501" in msgs[1]  # lines[500] is line 501
     assert "d_length" in msgs[2] and "2610" in msgs[2] and "2650" in msgs[2]
