@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from imukin.apps.chain import (COORDS, HINGES, PARENT, SEGMENTS, ChainSettings, chain_osim, check_against_dataset,
-                               estimate_lag, hinge_heading, load_trial, marker_orientations, run_chain, run_trial)
+                               estimate_lag, load_trial, marker_orientations, run_chain, run_trial)
 from imukin.cli.main import main
 from imukin.errors import InputError
 from imukin.model import load_osim
@@ -126,17 +126,6 @@ def test_marker_orientations_against_the_dataset_quaternions(trial1):
             e_slerp += list(np.degrees((Rg.inv() * sl(t[a:b])).magnitude()))
         assert len(e_fill) > 150
         assert np.median(e_fill) < 3.5 and np.mean(e_fill) < 0.8 * np.mean(e_slerp), (s, np.median(e_fill))
-
-
-def test_hinge_heading_recovers_a_known_heading_offset():
-    n = 800
-    Rp = Rotation.random(n, random_state=5)
-    theta = np.linspace(0, 6, n)
-    delta = 0.4 * np.sin(np.linspace(0, 2, n)) + 1.0       # the child's earth frame turned by -delta about vertical
-    for j in HINGES.values():
-        Rc = Rotation.from_rotvec(-delta[:, None] * [0, 0, 1]) * Rp * Rotation.from_rotvec(theta[:, None] * j)
-        d = hinge_heading(Rp.as_matrix(), Rc.as_matrix(), j, rate_hz=40.0, window_s=1e-6)
-        assert np.max(np.abs(d - delta)) < 1e-9
 
 
 def test_clock_offset_follows_a_known_shift(trial1):

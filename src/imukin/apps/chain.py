@@ -20,11 +20,11 @@ Per trial:
 3. IMUs, per set: 6D fusion (:func:`imukin.fusion.fuse`, ``settings.fusion``) of each IMU; calibration: the
    mounting of each IMU on its segment from the joint description (the IMU bodies of ``arm.xml`` sit on the
    segments unrotated), the heading of each 6D estimate against its parent's from the hinge (the hinge axis must
-   point the same way in the world seen from both segments: a windowed least-squares rotation about vertical,
-   ``heading_window_s``), chained outward from ``seg2``; ``seg1`` (on the spherical joint, whose relative heading
-   no 6D signal fixes) from the magnetometers (``spherical_heading="mag"``: the 9D-minus-6D heading of ``seg1``
-   against that of ``seg2``, smoothed over ``mag_window_s``) or left as fused (``"none"``); ``"auto"`` (default)
-   uses the magnetometers only when both look calibrated (|mag| nearly constant);
+   point the same way in the world seen from both segments: :func:`imukin.calibration.hinge.hinge_heading` over
+   a centred window of ``heading_window_s``), chained outward from ``seg2``; ``seg1`` (on the spherical joint,
+   whose relative heading no 6D signal fixes) from the magnetometers (``spherical_heading="mag"``: the
+   9D-minus-6D heading of ``seg1`` against that of ``seg2``, smoothed over ``mag_window_s``) or left as fused
+   (``"none"``); ``"auto"`` (default) uses the magnetometers only when both look calibrated (|mag| nearly constant);
 4. orientation IK (:class:`imukin.ik.OrientationIK`) on the chain model of :func:`chain_osim` (hinges about the
    dataset's axes): joint angles, and each segment's orientation relative to its parent from them;
 5. scores after ``skip_s`` on the rows where both segments are optically tracked (no gap): per joint the mean angle
@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from imukin.calibration.hinge import hinge_heading
 from imukin.errors import ImukinError, InputError
 from imukin.fusion import fuse
 from imukin.ik import OrientationIK
@@ -78,16 +79,17 @@ class ChainSettings:
     """One set of settings for every trial (docs/validation.md, "RING chain").
 
     fusion: 6D :func:`imukin.fusion.fuse` method (with ``fusion_params``); fusion_9d: the plain 9D variant scored
-    beside; heading_window_s: Gaussian sigma [s] of the hinge heading fit; spherical_heading: ``"mag"``,
-    ``"none"`` or ``"auto"`` (the magnetometers when both of seg1's and seg2's have an |mag| spread, IQR over median,
-    of at most ``max_mag_spread``; see the module docstring); mag_window_s: sigma [s] of its smoothing; max_lag_s: clock-offset
-    search range; skip_s: start of the scored span [s]; max_gap_frames: longest optical gap filled.
+    beside; heading_window_s: centred window [s] of the hinge heading fit
+    (:func:`imukin.calibration.hinge.hinge_heading`); spherical_heading: ``"mag"``, ``"none"`` or ``"auto"`` (the
+    magnetometers when both of seg1's and seg2's have an |mag| spread, IQR over median, of at most
+    ``max_mag_spread``; see the module docstring); mag_window_s: sigma [s] of its smoothing; max_lag_s:
+    clock-offset search range; skip_s: start of the scored span [s]; max_gap_frames: longest optical gap filled.
     """
 
     fusion: str = "imukin-offline"
     fusion_params: dict = field(default_factory=dict)
     fusion_9d: str = "imukin-offline"
-    heading_window_s: float = 4.0
+    heading_window_s: float = 16.0
     spherical_heading: str = "auto"
     mag_window_s: float = 10.0
     max_mag_spread: float = 0.25
@@ -431,18 +433,6 @@ def _rz(delta: np.ndarray) -> np.ndarray:
     return axis_rotation(np.array([0.0, 0.0, 1.0]), delta)
 
 
-def hinge_heading(R_parent: np.ndarray, R_child: np.ndarray, axis: np.ndarray, rate_hz: float,
-                  window_s: float) -> np.ndarray:
-    """delta (N,) [rad]: the rotation about vertical that brings the child's 6D estimate into the parent's earth
-    frame, from a hinge of axis ``axis`` (in both segment frames): Rz(delta) R_child axis ~ R_parent axis, a
-    least-squares fit over a Gaussian window (sigma ``window_s``), weighted by the horizontal part of the axis."""
-    ap, ac = R_parent @ axis, R_child @ axis
-    cr = ac[:, 0] * ap[:, 1] - ac[:, 1] * ap[:, 0]
-    dt = ac[:, 0] * ap[:, 0] + ac[:, 1] * ap[:, 1]
-    sg = window_s * rate_hz
-    return np.unwrap(np.arctan2(_smooth(cr, sg), _smooth(dt, sg)))
-
-
 def _heading(R: np.ndarray) -> np.ndarray:
     """Heading [rad] (N,) of rotations R (N, 3, 3) about the vertical: the yaw of their z-y-x decomposition (the
     9D-minus-6D rotations it is used on are turns about vertical, so this is their whole angle)."""
@@ -468,7 +458,9 @@ def estimate_set(trial: ChainTrial, imu_set: str, settings: ChainSettings, model
         R9[s] = quat_to_matrix(fuse(d["gyr"], d["acc"], d["mag"], rate_hz=rate, method=st.fusion_9d).quat)
     R = {"seg2": R6["seg2"]}
     for s in ("seg3", "seg4", "seg5"):
-        delta[s] = hinge_heading(R[PARENT[s]], R6[s], HINGES[s], rate, st.heading_window_s)
+        j = HINGES[s]
+        delta[s] = np.unwrap(hinge_heading(matrix_to_quat(R[PARENT[s]]), matrix_to_quat(R6[s]), j, j, rate_hz=rate,
+                                           window_s=st.heading_window_s))
         R[s] = _rz(delta[s]) @ R6[s]
     mag_spread = {s: _mag_spread(trial.imu[imu_set][s]["mag"]) for s in ("seg1", "seg2")}
     use_mag = st.spherical_heading == "mag" or (
