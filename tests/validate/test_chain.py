@@ -191,6 +191,10 @@ def test_targets_on_trial1_from_the_written_files(opensim, trial1, bench_out):
         assert hinge <= limit, (st, errs)
         # plain 9D fusion without the joint structure is far worse (the anchors' 19-25 deg)
         assert f[st]["plain_9d"]["hinge_mean_deg"] > 15.0
+    # the validate tables and plots of the joint angles beside them
+    cmp = json.loads((out / "trial1" / "rigid" / "comparison.json").read_text())
+    assert [c["name"] for c in cmp["coordinates"]] == list(COORDS)
+    assert (out / "trial1" / "nonrigid" / "bland_altman_seg5_rz.png").stat().st_size > 1000
     # joint-angle RMSE of the hinges, rigid set, from the written .mot files against the optical ones
     from imukin.io.storage import read_mot
     est = read_mot(out / "trial1" / "rigid" / "joint_angles.mot")
@@ -234,7 +238,7 @@ def test_bad_trials_each_one_line_and_the_others_run(tmp_path, capsys):
     lines[1003] = ",".join(cells)
     p.write_text("\n".join(lines) + "\n")
     with pytest.warns(UserWarning) as rec:
-        run_chain(root, tmp_path / "out")
+        run_chain(root, tmp_path / "out", plots=False)
     msgs = [str(w.message) for w in rec]
     assert len(msgs) == 5
     assert "e_short" in msgs[3] and "not cover the same recording" in msgs[3]
@@ -247,7 +251,7 @@ def test_bad_trials_each_one_line_and_the_others_run(tmp_path, capsys):
     assert not (tmp_path / "out" / "b_missing").exists()
     # the CLI: nothing runnable -> one error line, exit 2; existing outputs are not clobbered
     shutil.rmtree(root / "a_good")
-    assert main(["bench", "chain", str(root), "-o", str(tmp_path / "out2")]) == 2
+    assert main(["bench", "chain", str(root), "-o", str(tmp_path / "out2"), "--no-plots"]) == 2
     err = capsys.readouterr().err
     assert "imukin: error: " in err and "no trial could be run" in err and "Traceback" not in err
 
@@ -255,11 +259,11 @@ def test_bad_trials_each_one_line_and_the_others_run(tmp_path, capsys):
 def test_cli_json_and_no_clobber(tmp_path, capsys):
     need(CHAIN / "trial1")
     out = tmp_path / "out"
-    assert main(["bench", "chain", str(CHAIN / "trial1"), "-o", str(out), "--json"]) == 0
+    assert main(["bench", "chain", str(CHAIN / "trial1"), "-o", str(out), "--json", "--no-plots"]) == 0
     res = json.loads(capsys.readouterr().out)            # stdout holds only the JSON
     assert set(res["trials"]) == {"trial1"} and res["settings"] == json.loads(json.dumps(
         ChainSettings().__dict__))
-    assert main(["bench", "chain", str(CHAIN / "trial1"), "-o", str(out)]) == 2
+    assert main(["bench", "chain", str(CHAIN / "trial1"), "-o", str(out), "--no-plots"]) == 2
     assert "--overwrite" in capsys.readouterr().err
 
 

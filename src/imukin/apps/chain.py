@@ -32,7 +32,9 @@ Per trial:
 
 Outputs in OUT: ``<trial>/<set>/relative_orientations.sto`` (quaternions, scalar first, one column per child
 segment relative to its parent, time 0 at the first IMU sample), ``<trial>/<set>/joint_angles.mot`` [deg],
-``<trial>/optical_joint_angles.mot``, ``<trial>/chain.osim``; ``chain.json``, ``table.md``, ``summary.txt``.
+``<trial>/optical_joint_angles.mot``, ``<trial>/chain.osim``, the :mod:`imukin.validate.report` tables and plots of
+the joint angles in ``<trial>/<set>/`` (``comparison.csv|json|md``, ``overlay_*.png``, ``bland_altman_*.png``);
+``chain.json``, ``table.md``, ``summary.txt``.
 The 9D variant (plain fusion, no joint structure) is scored beside it and written under ``<trial>/<set>_9d/``.
 """
 
@@ -61,6 +63,7 @@ from imukin.io.table import MotionTable
 from imukin.signal.markers import fill_gaps
 from imukin.simulate.osim_xml import body, coordinate, fmt_vec, offset_frame, transform_axis
 from imukin.validate import compare
+from imukin.validate.report import comparison_outputs, write_comparison_files
 
 __all__ = ["ChainSettings", "ChainTrial", "load_trial", "find_trials", "marker_orientations", "check_against_dataset",
            "estimate_lag", "chain_osim", "run_trial", "run_chain", "SEGMENTS", "HINGES", "IMU_SETS"]
@@ -516,6 +519,7 @@ def score(rel_est: dict, rel_opt: dict, valid: dict, time_s: np.ndarray, skip_s:
     for c in res.coordinates:
         out["angles"][c.name] = {"rmse_deg": c.rmse, "bias_deg": c.bias, "max_deg": c.max_abs, "r": c.pearson_r,
                                  "r2": c.r2, "loa_deg": [c.loa_low, c.loa_high], "n_frames": c.n_frames}
+    out["comparison"] = res
     h = [out["orientation_deg"][c] for c in HINGES]
     out["hinge_mean_deg"] = float(np.mean(h))
     out["n_scored"] = int(np.sum(valid["seg5"] & (time_s >= skip_s)))
@@ -554,9 +558,11 @@ def run_trial(trial: ChainTrial, settings: ChainSettings | None = None, model=No
         est = estimate_set(trial, imu_set, st, model)
         sc = score(est["rel"], rel_o, valid, t, st.skip_s)
         sc9 = score(est["rel_9d"], rel_o, valid, t, st.skip_s)
+        comparison = sc.pop("comparison")
+        sc9.pop("comparison")
         fig["sets"][imu_set] = {"clock_offset_ms": lag * 1e3, "clock_offset_r": r, "default": sc, "plain_9d": sc9,
                                 "calibration": est["calibration"]}
-        series["sets"][imu_set] = {"time_s": t, "rel": est["rel"], "rel_9d": est["rel_9d"],
+        series["sets"][imu_set] = {"time_s": t, "rel": est["rel"], "rel_9d": est["rel_9d"], "comparison": comparison,
                                    "angles": joint_angles(est["rel"]), "optical_angles": joint_angles(rel_o)}
     return TrialResult(trial.name, True, "", fig, series, trial.imu_rate_hz)
 
@@ -584,7 +590,7 @@ def _write_angles(path: Path, t: np.ndarray, ang: dict, overwrite: bool) -> None
 
 
 def run_chain(root: str | Path, output: str | Path, settings: ChainSettings | None = None, *,
-              as_json: bool = False, overwrite: bool = False, progress=None) -> list[str]:
+              as_json: bool = False, overwrite: bool = False, plots: bool = True, progress=None) -> list[str]:
     """Every trial under ``root`` (module docstring); a trial that cannot be read or run is one warning line and
     the others still run; an InputError when none can. Returns the report lines (one JSON text when ``as_json``)."""
     st = settings or ChainSettings()
@@ -614,6 +620,7 @@ def run_chain(root: str | Path, output: str | Path, settings: ChainSettings | No
         for s in IMU_SETS:
             files += [out / r.name / s / "relative_orientations.sto", out / r.name / s / "joint_angles.mot",
                       out / r.name / f"{s}_9d" / "relative_orientations.sto"]
+            files += comparison_outputs(r.series["sets"][s]["comparison"], out / r.name / s, plots=plots)
     files += [out / n for n in ("chain.json", "table.md", "summary.txt")]
     check_outputs(files, overwrite=overwrite)
     lines = [f"imukin bench chain: {len(results)} trial(s) in {root}; fusion {st.fusion} (6D), hinge heading "
@@ -656,6 +663,8 @@ def run_chain(root: str | Path, output: str | Path, settings: ChainSettings | No
                 _write_rel(d / f"{s}_9d" / "relative_orientations.sto", se["time_s"], se["rel_9d"], r.rate_hz,
                            overwrite)
                 _write_angles(d / s / "joint_angles.mot", se["time_s"], se["angles"], overwrite)
+                write_comparison_files(se["comparison"], d / s, overwrite=overwrite, plots=plots,
+                                       title=f"RING chain {r.name}, {s} IMUs: joint angles against the markers")
             se = r.series["sets"]["rigid"]
             _write_angles(d / "optical_joint_angles.mot", se["time_s"], se["optical_angles"], overwrite)
             atomic_write_text(d / "chain.osim", model_text, overwrite=overwrite)

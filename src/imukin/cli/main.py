@@ -269,7 +269,8 @@ def cmd_bench_openaxes(a):
 
 def cmd_bench_chain(a):
     from imukin.apps.chain import run_chain
-    return run_chain(a.folder, a.output, as_json=a.json, overwrite=a.overwrite, progress=a.progress)
+    return run_chain(a.folder, a.output, as_json=a.json, overwrite=a.overwrite, plots=not a.no_plots,
+                     progress=a.progress)
 
 
 def cmd_simulate(a):
@@ -465,6 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
     c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     c.add_argument("--json", action="store_true", help=_JSON)
+    c.add_argument("--no-plots", action="store_true", help="skip the overlay and Bland–Altman PNGs")
     c.set_defaults(func=cmd_bench_chain, progress_unit="trials")
 
     c = bs.add_parser("openaxes", help="the real UR5 robot arm of the OpenAXES dataset: hinge angle from two IMUs "
