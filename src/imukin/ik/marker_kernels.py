@@ -93,11 +93,25 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
     L = mk_ops.shape[1]
     bv = np.empty((L, 3))   # d p / d theta of each op of the chain
     tv = np.empty((L, 3))   # e x axis (rotations)
-    Hq = np.zeros((nq, nq))  # second-order term in coordinate space
-    H2 = np.zeros((nf, nf))
+    Hq = np.zeros((nq, nq) if mode == 2 else (1, 1))  # second-order term in coordinate space
+    H2 = np.zeros((nf, nf) if mode == 2 else (1, 1))
+    n_nodes = node_parent.shape[0]
+    Ev = np.empty((n_nodes, 3))  # per node, then per subtree: sum w_i e_i / sum w
+    Cv = np.empty((n_nodes, 3))  # sum w_i p_i x e_i / sum w
+    gq = np.empty(nq)
     e = np.empty(3)
     pm = np.empty(3)
     cost_m = 0.0
+    if mode == 1:
+        # gradient by bodies: for a rotation op (axis a through o) sum_i w_i e_i . (a x (p_i - o)) =
+        # a . (sum_i w_i p_i x e_i - o x sum_i w_i e_i) over the markers downstream of it; for a translation
+        # a . sum_i w_i e_i. Ev, Cv: those sums per node, then per subtree (O(markers + ops), not
+        # O(markers x chain length) as the marker loop below)
+        for a in range(active.shape[0]):
+            n = active[a]
+            for r in range(3):
+                Ev[n, r] = 0.0
+                Cv[n, r] = 0.0
     for i in range(mk_node.shape[0]):
         n = mk_node[i]
         for r in range(3):
@@ -112,6 +126,15 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
         err_out[i] = np.sqrt(d2)
         cost_m += w[i] * d2
         if mode == 0 or w[i] == 0.0:
+            continue
+        if mode == 1:  # gradient only: the weighted errors and their moments, summed per body (below)
+            wi = w[i] / wsum
+            Ev[n, 0] += wi * e[0]
+            Ev[n, 1] += wi * e[1]
+            Ev[n, 2] += wi * e[2]
+            Cv[n, 0] += wi * (pm[1] * e[2] - pm[2] * e[1])
+            Cv[n, 1] += wi * (pm[2] * e[0] - pm[0] * e[2])
+            Cv[n, 2] += wi * (pm[0] * e[1] - pm[1] * e[0])
             continue
         for m in range(mk_ops.shape[1]):
             o = mk_ops[i, m]
@@ -215,6 +238,38 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 if l >= k:
                     H[k, l] += wi * (J[0, k] * J[0, l] + J[1, k] * J[1, l] + J[2, k] * J[2, l])
     cost = cost_m / (2.0 * wsum) if wsum > 0.0 else 0.0
+    if mode == 1 and wsum > 0.0:
+        for a in range(active.shape[0] - 1, -1, -1):  # children after their parents in ``active``
+            n = active[a]
+            p = node_parent[n]
+            if p >= 0:
+                for r in range(3):
+                    Ev[p, r] += Ev[n, r]
+                    Cv[p, r] += Cv[n, r]
+        for c in range(nq):
+            gq[c] = 0.0
+        for a in range(active.shape[0]):
+            n = active[a]
+            for o in range(node_op0[n], node_op1[n]):
+                c = op_coord[o]
+                if op_kind[o] == OP_FIXED or c < 0:
+                    continue
+                if op_kind[o] == OP_ROT:
+                    ox, oy, oz = orgG[o, 0], orgG[o, 1], orgG[o, 2]
+                    tx = Cv[n, 0] - (oy * Ev[n, 2] - oz * Ev[n, 1])
+                    ty = Cv[n, 1] - (oz * Ev[n, 0] - ox * Ev[n, 2])
+                    tz = Cv[n, 2] - (ox * Ev[n, 1] - oy * Ev[n, 0])
+                    gq[c] += dfn[o] * (axG[o, 0] * tx + axG[o, 1] * ty + axG[o, 2] * tz)
+                else:
+                    gq[c] += dfn[o] * (axG[o, 0] * Ev[n, 0] + axG[o, 1] * Ev[n, 1] + axG[o, 2] * Ev[n, 2])
+        for c in range(nq):
+            if gq[c] == 0.0:
+                continue
+            for z in range(coord_nz.shape[1]):
+                k = coord_nz[c, z]
+                if k < 0:
+                    break
+                g[k] += gq[c] * E[c, k]
     if mode == 2:  # H += E^T Hq E (the couplers' own curvature is left out)
         for c1 in range(nq):
             for c2 in range(nq):
@@ -269,10 +324,13 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
 def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w,
                 active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0,
                 fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
-                pen_scale, max_iter, tol, lagged, err_out, loc_out):
+                pen_scale, max_iter, tol, lagged, err_out, loc_out, H_keep, D_keep, reuse):
     """Bounded LM on one frame from q (n_coord,), updated in place; ``hold`` (nf,) free coordinates kept
     where they are (undetermined on this frame); ``lagged``: q is a warm start (the Hessian is refreshed every
-    third step only). Returns (cost, iterations)."""
+    third step only). ``H_keep`` (nf, nf), ``D_keep`` (nf,): the last Hessian and its damping scale, left there
+    on return; ``reuse``: start from them (the previous frame's, at a nearby pose, same markers) instead of a
+    fresh Hessian (the steps are chord Newton steps on the exact gradient: the same minimum).
+    Returns (cost, iterations)."""
     nf = free.shape[0]
     nq = q.shape[0]
     n_nodes = node_parent.shape[0]
@@ -300,7 +358,14 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
     args = (mk_node, mk_loc, mk_ops, mk_cols, coord_nz, qt_coord, qt_value, qt_w, pen_w, active, node_parent, node_op0, node_op1,
             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig,
             cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn, pen_scale, Rg, pg, axG, orgG, dfn, ddfn, E)
-    cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, D, err_out, loc_out, 2)
+    if reuse:
+        cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, D, err_out, loc_out, 1)
+        for k in range(nf):
+            D[k] = D_keep[k]
+            for l in range(nf):
+                H[k, l] = H_keep[k, l]
+    else:
+        cost, _ = evaluate(q, free, obs, valid, w, *args, g, H, D, err_out, loc_out, 2)
     if nf == 0:
         return cost, 0
     lam = 1e-8
@@ -353,6 +418,9 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
                 break
     for k in range(nf):
         q[free[k]] = x[k]
+        D_keep[k] = D[k]
+        for l in range(nf):
+            H_keep[k, l] = H[k, l]
     apply_couplers(q, free, E, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig)
     return cost, it
 
@@ -368,7 +436,15 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
     from the frames before it (quadratic through three, linear through two: fewer iterations, the same
     minimum); held coordinates stay."""
     q = q0.copy()
+    nf = free.shape[0]
+    H_keep = np.zeros((nf, nf))
+    D_keep = np.zeros(nf)
     for i in range(obs_all.shape[0]):
+        same = i >= 2
+        for j in range(valid_all.shape[1] if same else 0):
+            if valid_all[i, j] != valid_all[i - 1, j]:
+                same = False
+                break
         if i >= 3:
             for k in range(free.shape[0]):
                 if not hold_all[i, k]:
@@ -384,7 +460,7 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                             qt_coord, qt_value_all[i], qt_w, pen_w, active, node_parent, node_op0, node_op1,
                             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0,
                             fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
-                            pen_scale, max_iter, tol, i >= 2, err_out[i], loc_out[i])
+                            pen_scale, max_iter, tol, i >= 2, err_out[i], loc_out[i], H_keep, D_keep, same)
         for k in range(q.shape[0]):
             q_out[i, k] = q[k]
         cost_out[i] = c

@@ -354,21 +354,30 @@ class MarkerIK:
 
     # ------------------------------------------------------------------ determination
     def _jacobian(self, tracked: tuple[str, ...]) -> np.ndarray:
-        """(M, 3, F) d(marker)/d(free coordinate) at a generic pose (finite differences)."""
+        """(M, 3, F) d(marker)/d(free coordinate) at a generic pose (finite differences; once for all the
+        weighted markers, rows picked per marker list)."""
         if tracked not in self._jac_cache:
-            f = self.free
-            q = self.q_start.copy()
-            q[f] = np.clip(q[f] + 0.0737, self.lb, self.ub)
-            h = 1e-6
-            Q = np.tile(q, (len(f) + 1, 1))
-            Q[1 + np.arange(len(f)), f] += h
-            Q = self.model.complete(Q) if self.strict else Q
-            P = self.model.marker_positions(Q, list(tracked))  # (F+1, M, 3)
-            self._jac_cache[tracked] = np.transpose((P[1:] - P[0]) / h, (1, 2, 0))
+            if "all" not in self._jac_cache:
+                f = self.free
+                q = self.q_start.copy()
+                q[f] = np.clip(q[f] + 0.0737, self.lb, self.ub)
+                h = 1e-6
+                Q = np.tile(q, (len(f) + 1, 1))
+                Q[1 + np.arange(len(f)), f] += h
+                Q = self.model.complete(Q) if self.strict else Q
+                P = self.model.marker_positions(Q, list(self.marker_weights))  # (F+1, M, 3)
+                self._jac_cache["all"] = np.transpose((P[1:] - P[0]) / h, (1, 2, 0))
+            row = {m: k for k, m in enumerate(self.marker_weights)}
+            self._jac_cache[tracked] = self._jac_cache["all"][[row[m] for m in tracked]]
         return self._jac_cache[tracked]
 
     def _goal_rows(self) -> np.ndarray:
         """Rows of the coordinate goals (and coupler penalties) over the free coordinates."""
+        if "goal_rows" not in self._jac_cache:
+            self._jac_cache["goal_rows"] = self._make_goal_rows()
+        return self._jac_cache["goal_rows"]
+
+    def _make_goal_rows(self) -> np.ndarray:
         fidx = {int(c): k for k, c in enumerate(self.free)}
         rows = []
         E = np.zeros((self.cm.n_coord, len(self.free)))
@@ -426,8 +435,14 @@ class MarkerIK:
             return
         rows = np.linspace(0, P.shape[0] - 1, min(P.shape[0], 50)).astype(int)  # a sample of frames is enough
         P, present = P[rows], present[rows]
-        X = np.where(present[..., None], P, np.nan)
-        data_size = np.nanmedian(np.linalg.norm(X - np.nanmean(X, axis=1, keepdims=True), axis=2))
+        n = present.sum(axis=1)
+        rows = n > 0
+        if not rows.any():
+            return
+        P, present, n = P[rows], present[rows], n[rows]
+        X = np.where(present[..., None], P, 0.0)
+        centre = X.sum(axis=1) / n[:, None]  # per frame, over the markers present
+        data_size = float(np.median(np.linalg.norm(X - centre[:, None], axis=2)[present]))
         key = ("size", tuple(tracked))
         if key not in self._jac_cache:
             Pm = self.model.marker_positions(self.q_start[None], tracked)[0]
@@ -521,7 +536,8 @@ class MarkerIK:
                          f"{', '.join(names)} ({what}): {_stretch_text(stretches(time_s, rows))}")
             if st.undetermined == "nan":
                 q_out[held] = np.nan
-        gaps = {m: stretches(time_s, ~valid[:, k]) for k, m in enumerate(tracked) if not valid[:, k].all()}
+        some = ~valid.all(axis=0)
+        gaps = {m: stretches(time_s, ~valid[:, k]) for k, m in enumerate(tracked) if some[k]}
         gaps = {m: g for m, g in gaps.items() if g}
         if gaps:
             notes.append(f"warning: {len(gaps)} marker(s) missing on some frames (left out of those frames' cost): "
@@ -617,6 +633,9 @@ class StreamingMarkerIK:
         self._hold_cache: dict[bytes, np.ndarray] = {}
         self._n = 0  # frames solved (the first starts cold)
         self._prev = None
+        F = len(ik.free)
+        self._H, self._D = np.zeros((F, F)), np.zeros(F)  # the last frame's Hessian (a start for the next)
+        self._last_valid = None
 
     def update(self, markers_m: np.ndarray) -> np.ndarray:
         P = np.asarray(markers_m, float)
@@ -638,7 +657,9 @@ class StreamingMarkerIK:
         self.cost, self.iterations = mk.solve_frame(
             self.q, self.ik.free, self.ik.lb, self.ik.ub, hold, obs, valid, self._w, self._node, self._loc,
             self._ops, self._cols, self._nz, self._qt_c, self._qt_v, self._qt_w, self._pen_w, self._active, *self._margs,
-            st.max_iterations, st.tolerance, self._n > 0, self.errors_m, self.locations_m)
+            st.max_iterations, st.tolerance, self._n > 0, self.errors_m, self.locations_m, self._H, self._D,
+            self._n > 1 and self._last_valid == key)
+        self._last_valid = key
         self._n += 1
         self._prev = prev
         return self.q.copy()
