@@ -889,7 +889,7 @@ def _solve_markers(ik, table, frames, progress, source):
     t = table.time_s[frames]
     P = table.positions_m[frames]
     _phase(progress, "loading the marker IK kernels (compiled and cached on the first run)")
-    ik.warm_up()  # load the compiled kernels outside the timing
+    ik.warm_up(table.names, streaming=False)  # the compiled kernels and the set-up for these markers, untimed
     _phase(progress, "solving")
     t0 = time.perf_counter()
     with warnings.catch_warnings():

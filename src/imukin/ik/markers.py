@@ -284,7 +284,8 @@ class MarkerIK:
     def _plan(self, marker_names: list[str]):
         """Tracked columns of the data and the kernel arrays for them."""
         marker_names = list(marker_names)
-        dup = sorted({m for m in marker_names if marker_names.count(m) > 1})
+        dup = sorted({m for m in marker_names if marker_names.count(m) > 1}) if len(set(marker_names)) < len(
+            marker_names) else []
         if dup:
             raise InputError(f"marker name(s) {', '.join(dup)} appear more than once in the data")
         cols = [k for k, m in enumerate(marker_names) if m in self.marker_weights]
@@ -551,18 +552,27 @@ class MarkerIK:
                               valid, cost, its, [self.model.coordinates[i].name for i in self.free], held,
                               list(self.unobserved), at_limits, notes)
 
-    def warm_up(self) -> None:
+    def warm_up(self, marker_names: list[str] | None = None, streaming: bool = True) -> None:
         """Load (or compile) the numba kernels, on the model's own markers in its default pose, so that a timed
-        solve afterwards measures solving only."""
-        names = list(self.marker_weights)
-        P = self.model.marker_positions(np.repeat(self.q_start[None], 3, axis=0), names)
+        solve afterwards measures solving only. ``marker_names``: the data's columns (the set-up for them is
+        then made here, once, and not in the timed solve); ``streaming``: load the streaming kernel too."""
+        names = list(self.marker_weights) if marker_names is None else list(marker_names)
+        _, tracked = self._plan(names)
+        P = np.full((3, len(names), 3), np.nan)
+        if tracked:
+            pos = self.model.marker_positions(np.repeat(self.q_start[None], 3, axis=0), tracked)
+            P[:, [k for k, m in enumerate(names) if m in self.marker_weights]] = pos
+        else:
+            names = list(self.marker_weights)
+            P = self.model.marker_positions(np.repeat(self.q_start[None], 3, axis=0), names)
         series = [t for _, t in self._qt if t.values is not None and len(t.values)]
         t0 = max([float(np.asarray(t.time_s)[0]) for t in series] + [0.0])
         t1 = min([float(np.asarray(t.time_s)[-1]) for t in series] + [t0 + 0.02])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             self.solve(np.linspace(t0, max(t0, t1), 3), P, names)
-            self.streaming(marker_names=names, time_s=t0).update(P[0])
+            if streaming:
+                self.streaming(marker_names=names, time_s=t0).update(P[0])
 
     def _at_limits(self, q: np.ndarray) -> dict[str, int]:
         out = {}
