@@ -79,6 +79,7 @@ class Calibration:
     motion_deg: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     sensor_heading_rad: dict[str, float] = field(default_factory=dict)
+    refinement: dict | None = None   # what a movement refinement changed (MovementRefinement.record())
 
     def data_rotation(self, sensor: str) -> np.ndarray:
         """(3,3) rotation taking this sensor's data from its IMU world frame to model ground."""

@@ -77,7 +77,10 @@ def write_calibrated_osim(model: Model, calibration, path: str | os.PathLike, *,
            "R_world_to_ground": np.asarray(calibration.R_world_to_ground).tolist(),
            "sensor_heading_rad": {k: float(v) for k, v in getattr(calibration, "sensor_heading_rad", {}).items()},
            "source_model": str(src)}
-    mel.insert(0, ET.Comment(f" {_RECORD} {json.dumps(rec)} "))
+    if getattr(calibration, "refinement", None):
+        rec["refinement"] = calibration.refinement   # what the movement refined, by how much, why
+    # "--" may not appear in an XML comment; it can only be inside a JSON string here, where \u002d reads back
+    mel.insert(0, ET.Comment(f" {_RECORD} {json.dumps(rec).replace('--', '-' + chr(92) + 'u002d')} "))
     ET.indent(root, space="\t")
     text = '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(root, encoding="unicode") + "\n"
     return atomic_write_text(path, text, overwrite=overwrite)
