@@ -16,6 +16,8 @@ Schema (paths relative to the TOML file; every key is checked, unknown keys are 
     static_window_s = [0.0, 1.0]        # omit: first sample (OpenSense)
     heading = "horizontal"              # or "opensense"
     refine_heading = true
+    refine = "movement"                 # sensor mountings refined on the movement, or "none" (docs/calibration.md)
+    refine_window_s = [2.0, 12.0]       # omit: the movement after the static window
 
     [fusion]                            # only for raw acc/gyr/(mag) input: fuse first
     method = "vqf"                      # vqf, vqf-offline, imukin, imukin-offline, madgwick, mahony, ekf, ...
@@ -61,7 +63,8 @@ __all__ = ["SCHEMA", "MANIFEST", "load_config", "run_config"]
 SCHEMA = {
     "trial": {"model": str, "orientations": str, "mapping": str, "rate_hz": (int, float)},
     "calibration": {"base_imu": str, "base_heading": str, "sensor_to_opensim_deg": list, "static_window_s": list,
-                    "heading": str, "refine_heading": bool, "per_sensor_heading": bool},
+                    "heading": str, "refine_heading": bool, "per_sensor_heading": bool, "refine": str,
+                    "refine_window_s": list},
     "fusion": {"method": str, "params": dict, "cutoff_hz": (int, float), "use_mag": bool},
     "ik": {"time_s": list, "method": str},
     "markers": {"scale_setup": str, "ik_setup": str, "model": str, "marker_set": str, "static": str, "trial": str,
@@ -140,17 +143,36 @@ def load_config(path) -> dict:
         if "mass_kg" in mk and not mk["mass_kg"] > 0:
             raise ConfigError(f"[markers] mass_kg = {mk['mass_kg']!r} must be a positive mass [kg]", path=path)
     for sec, k, n in (("calibration", "sensor_to_opensim_deg", 3), ("calibration", "static_window_s", 2),
-                      ("ik", "time_s", 2), ("markers", "time_s", 2)):
+                      ("calibration", "refine_window_s", 2), ("ik", "time_s", 2), ("markers", "time_s", 2)):
         v = cfg.get(sec, {}).get(k)
         if v is not None and (len(v) != n or not all(isinstance(x, (int, float)) for x in v)):
             raise ConfigError(f"[{sec}] {k} must be {n} numbers", path=path)
     if "trial" in cfg and "orientations" not in cfg["trial"] and "mapping" not in cfg["trial"]:
         raise ConfigError("[trial] orientations is required (or mapping, for a raw Xsens trial)", path=path)
+    ref = cfg.get("calibration", {}).get("refine")
+    if ref is not None and ref not in ("movement", "none"):
+        raise ConfigError(f"[calibration] refine = {ref!r} is not one of 'movement', 'none'", path=path,
+                          line=_key_line(text, "refine"))
+    rw = cfg.get("calibration", {}).get("refine_window_s")
+    if rw is not None and not rw[0] < rw[1]:
+        raise ConfigError(f"[calibration] refine_window_s = {rw!r}: t0 must be before t1 [s]", path=path,
+                          line=_key_line(text, "refine_window_s"))
+    if rw is not None and ref == "none":
+        raise ConfigError("[calibration] refine_window_s is set but refine = \"none\"", path=path,
+                          line=_key_line(text, "refine_window_s"), hint="drop one of them")
     so = cfg.get("calibration", {}).get("sensor_to_opensim_deg")
     if so is not None:
         check_angle_unit(so, "deg", what="[calibration] sensor_to_opensim_deg", path=path)
     cfg["_base"] = path.parent
     return cfg
+
+
+def _key_line(text: str, key: str) -> int | None:
+    """1-based line of the first ``key =`` in the TOML text (for the error message)."""
+    for i, line in enumerate(text.splitlines(), start=1):
+        if re.match(rf"\s*{re.escape(key)}\s*=", line):
+            return i
+    return None
 
 
 def _mapped_trial_names(tr, rel) -> tuple[Path, Path | None, str]:
@@ -242,7 +264,8 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
             "sensor_to_opensim_deg": tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
             "static_window_s": cal.get("static_window_s"), "heading": cal.get("heading", "horizontal"),
             "refine": cal.get("refine_heading", True), "rate_hz": rate,
-            "per_sensor_heading": cal.get("per_sensor_heading", six_d)}
+            "per_sensor_heading": cal.get("per_sensor_heading", six_d), "refine_mountings_mode": cal.get("refine"),
+            "refine_window_s": cal.get("refine_window_s")}
 
     def do_calibrate():
         c = native_calibrate(model, orient, calibrated, overwrite=True, **cset)

@@ -119,6 +119,7 @@ class CalibrateRunResult:
     output: Path
     refinement: object | None = None
     lines: list[str] = field(default_factory=list)
+    movement: object | None = None   # the MovementRefinement of the mountings (refine="movement"), else None
 
 
 @dataclass(frozen=True)
@@ -485,14 +486,29 @@ def _early_stop_lines(res: IKResult, exact: IKResult, fps_exact: float, tol: flo
             f"--solver exact gives the minimum at {fps_exact:,.0f} frames/s"]
 
 
+#: refinement of the sensor mountings after the static calibration (docs/calibration.md says why this default)
+REFINE_MODES = ("movement", "none")
+DEFAULT_REFINE = "movement"
+
+
 def native_calibrate(model_path, orientations_path, output, *, base_imu=None, base_heading="z",
                      sensor_to_opensim_deg=(0.0, 0.0, 0.0), static_window_s=None, heading="horizontal",
                      refine=True, movement_s=None, overwrite=False, rate_hz=None,
-                     per_sensor_heading=False) -> CalibrateRunResult:
+                     per_sensor_heading=False, refine_mountings_mode=None,
+                     refine_window_s=None) -> CalibrateRunResult:
     """``imukin calibrate``: static-pose calibration with horizontal heading, refined on the movement.
 
     per_sensor_heading: for 6D (magnetometer-free) data, first find every sensor's own heading offset from the
-    movement (:func:`imukin.calibration.refine_sensor_headings`)."""
+    movement (:func:`imukin.calibration.refine_sensor_headings`). refine_mountings_mode: "movement" (refine every
+    sensor's mounting on the movement, :func:`imukin.calibration.refine_mountings`) or "none"; None:
+    :data:`DEFAULT_REFINE`. refine_window_s: (t0, t1) [s] of the movement it uses (default: after the static
+    window)."""
+    mode = DEFAULT_REFINE if refine_mountings_mode is None else refine_mountings_mode
+    if mode not in REFINE_MODES:
+        raise ConfigError(f"refine mode {mode!r} is not one of {', '.join(REFINE_MODES)}")
+    if refine_window_s is not None and mode != "movement":
+        raise ConfigError("a refinement window was given but the refinement is off",
+                          hint="add --refine movement, or drop --refine-window")
     sensor_to_opensim_deg = check_angle_unit(sensor_to_opensim_deg, "deg", what="--sensor-to-opensim")
     check_outputs([output], overwrite=overwrite)
     model = load_osim(model_path)
@@ -524,13 +540,29 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
             cal.notes.append("no movement after the static pose: heading not refined")
     else:
         cal = calibrate(model, table, settings, sensors)
+    mv = None
+    if mode == "movement":
+        t = table.time_s
+        start = static_window_s[1] if static_window_s else t[0] + 1.0
+        if refine_window_s is None and (t > start).sum() < 20:
+            msg = "no movement after the static pose: sensor mountings not refined (static calibration kept)"
+            cal.notes.append(msg)
+            if refine_mountings_mode is not None:
+                warnings.warn(msg, stacklevel=2)
+        else:
+            from imukin.calibration.refine import RefineSettings, refine_mountings
+            mv = refine_mountings(model, table, cal, sensors, RefineSettings(window_s=refine_window_s),
+                                  static_window_s=static_window_s)
+            cal = mv.calibration
+            if not mv.applied:
+                cal.notes.extend(mv.report_lines())
     write_calibrated_osim(model, cal, output, overwrite=overwrite)
     lines = pre + cal.report_lines()
     if dropped:
         msg = (f"{len(dropped)} data column(s) not calibrated, no body of the model: {_unmatched(dropped, valid)}")
         warnings.warn(msg, stacklevel=2)
         lines.append("warning: " + msg)
-    return CalibrateRunResult(cal, Path(output), ref, lines)
+    return CalibrateRunResult(cal, Path(output), ref, lines, mv)
 
 
 def _segment_ik(model, table, sensors, R_data, mask, weights, method):

@@ -94,7 +94,7 @@ def _refuse(joint, dof, ranges, min_range_deg, source, what):
            if r < min_range_deg]
     raise InputError(f"joint '{joint}': the movement does not excite its axis ({'; '.join(low)} < "
                      f"{min_range_deg:g} deg, from the {source}s)",
-                     hint=f"record {what} the joint over at least {min_range_deg:g} deg "
+                     hint=f"record the joint moving over at least {min_range_deg:g} deg "
                           + ("about each of its two axes" if dof == 2 else "(flex and extend it)")
                           + "; for gyroscopes, turn the parent segment as well")
 
@@ -249,7 +249,7 @@ def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None =
                              hint="pass rad/s (np.radians)")
         r = _hinge_gyroscopes(g1, g2, float(rate_hz), min_rate_rad_s, max_samples)
         if r is None:
-            _refuse(joint, 1, [0.0], min_range_deg, "gyroscope", "the joint moving, ")
+            _refuse(joint, 1, [0.0], min_range_deg, "gyroscope", "")
         j1, j2, resid, rng, n, det = r
         out = FunctionalAxes(1, j1, j2, "gyroscope", resid, "rad/s", rng, n, joint, None, notes)
         if det < min_determination_rad_s and rng[0] >= min_range_deg:

@@ -52,7 +52,7 @@ class RefineSettings:
     more than this."""
 
     window_s: tuple[float, float] | None = None
-    max_frames: int = 400
+    max_frames: int = 1000
     prior_deg: float = 5.0
     min_range_deg: float = 15.0
     min_information: float = 0.01
@@ -263,13 +263,30 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
     R0 = {s: np.asarray(calibration.R_body_sensor[s], float) for s in sensors}
     body_of = calibration.body_of
 
+    all_names = list(sensors)
+
     def keep(reason_all: str, joints=(), sens_reasons=None, resid=np.nan):
         notes.append(reason_all)
         warnings.warn(reason_all, stacklevel=3)
         sr = {s: SensorRefinement(s, np.zeros(3), 0.0, 0, False, (sens_reasons or {}).get(s, reason_all))
-              for s in sensors}
+              for s in all_names}
         return MovementRefinement(calibration, False, sr, list(joints), resid, resid, window, int(idx.size), 0, notes)
 
+    frac = valid.mean(axis=0)
+    low_data = {s for s, f in zip(sensors, frac) if f < st.min_valid_fraction}
+    for s in sorted(low_data):
+        msg = (f"{s} has data on only {100 * frac[sensors.index(s)]:.0f}% of the refinement window's frames: its "
+               "mounting is kept from the static calibration")
+        notes.append(msg)
+        warnings.warn(msg, stacklevel=2)
+    # sensors without data on most of the window leave the refinement (and its IK) and keep their static mounting
+    all_sensors = list(sensors)
+    keep_k = [k for k, s in enumerate(sensors) if s not in low_data]
+    sensors = [sensors[k] for k in keep_k]
+    R_meas, valid, w_s = R_meas[:, keep_k], valid[:, keep_k], w_s[keep_k]
+    if not sensors:
+        return keep("movement refinement not applied: no sensor has data on most of the window; static "
+                    "calibration kept")
     cal_model, ik, res = _solve(model, R0, body_of, sensors, t, R_meas, weights, None)
     ok = np.isfinite(res.cost)
     resid0 = float(np.degrees(np.sqrt(np.nanmean(res.errors_rad[ok] ** 2)))) if ok.any() else float("nan")
@@ -290,17 +307,10 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
                    "(walking does) to refine them")
             notes.append(msg)
             warnings.warn(msg, stacklevel=2)
-    frac = valid.mean(axis=0)
-    low_data = {s for s, f in zip(sensors, frac) if f < st.min_valid_fraction}
-    for s in sorted(low_data):
-        msg = (f"{s} has data on only {100 * frac[sensors.index(s)]:.0f}% of the refinement window's frames: its "
-               "mounting is kept from the static calibration")
-        notes.append(msg)
-        warnings.warn(msg, stacklevel=2)
     excited = [j for j in joints if j.excited and j.parent_sensor not in low_data and j.child_sensor not in low_data]
     refinable = [s for s in sensors if s not in low_data and any(s in (j.parent_sensor, j.child_sensor) for j in excited)]
     reasons = {}
-    for s in sensors:
+    for s in all_sensors:
         if s in low_data:
             reasons[s] = "too little data in the window"
         elif s not in refinable:
@@ -314,7 +324,7 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
                     "static calibration kept. Record walking, or flex and extend the knees and ankles, and give "
                     "that span as the refinement window", joints, reasons, resid0)
     ridx = [sensors.index(s) for s in refinable]
-    hidx = [k for k, s in enumerate(sensors) if s not in low_data]   # sensors the common heading turns
+    hidx = list(range(len(sensors)))   # sensors the common heading turns (all with data)
     P = 3 * len(ridx) + 1
     # the parameters: each refinable sensor's own rotation (sensor frame) and one rotation h about the vertical
     # of the default pose shared by every sensor: the calibration pose's heading error (a wrong base-IMU heading
@@ -387,7 +397,11 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
     resid1 = float(np.degrees(np.sqrt(np.nanmean(res.errors_rad[ok] ** 2))))
     h_deg = float(np.degrees(x[-1]))
     sr = {}
-    for k, s in enumerate(sensors):
+    for s in all_sensors:
+        if s in low_data:
+            sr[s] = SensorRefinement(s, np.zeros(3), 0.0, 0, False, reasons[s])
+            continue
+        k = sensors.index(s)
         rot = np.degrees(E[k] @ x)
         if s in refinable:
             a = ridx.index(k)

@@ -179,7 +179,8 @@ def cmd_calibrate(a):
                            sensor_to_opensim_deg=_floats3(a.sensor_to_opensim) or (0.0, 0.0, 0.0),
                            static_window_s=a.static_window, heading="opensense" if a.opensense_heading else "horizontal",
                            refine=not a.no_refine_heading, overwrite=a.overwrite, rate_hz=a.rate,
-                           per_sensor_heading=a.per_sensor_heading)
+                           per_sensor_heading=a.per_sensor_heading, refine_mountings_mode=a.refine,
+                           refine_window_s=a.refine_window)
     lines = list(out.lines)
     if out.refinement is not None:
         lines += out.refinement.report_lines()
@@ -395,6 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="OpenSense's 3-D heading angle (default: the horizontal projection)")
     c.add_argument("--per-sensor-heading", action="store_true",
                    help="6D data: find each sensor's own heading offset from the movement (docs/fusion.md)")
+    c.add_argument("--refine", choices=["movement", "none"],
+                   help="after the static pose, refine every sensor's mounting on the movement (what the joints "
+                        "with fewer than 3 DOF reveal; docs/calibration.md) or not (default: movement)")
+    c.add_argument("--refine-window", nargs=2, type=float, metavar=("T0", "T1"),
+                   help="time span of the movement the refinement uses [s] (default: after the static window)")
     c.add_argument("--rate", type=float, metavar="HZ", help=_RATE)
     c.add_argument("-o", "--output", required=True, metavar="OSIM", help="calibrated model; " + _OUT)
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)

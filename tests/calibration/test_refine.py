@@ -1,0 +1,197 @@
+"""Movement refinement of the sensor mountings against the simulation's truth (the truth model's IMU frames)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import tests.calibration.mispose as M
+from imukin.calibration import CalibrationSettings, calibrate, refine_mountings
+from imukin.calibration.refine import RefineSettings
+from imukin.errors import ConfigError, InputError
+from imukin.io import read_mot, write_sto
+from imukin.model import read_calibration_record
+from imukin.workflow import native_calibrate, native_ik
+
+LEGS = ["femur_r_imu", "tibia_r_imu", "femur_l_imu", "tibia_l_imu"]
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    d = tmp_path_factory.mktemp("refine")
+    truth, model = M.models(d)
+    return d, truth, model, M.walking_motion()
+
+
+def _static(model, table, base=None):
+    return calibrate(model, table, CalibrationSettings(M.SO, base, "x", static_window_s=(0.0, 1.5)))
+
+
+def _error_body(cal, truth, s):
+    """Mounting error of sensor s as a rotation vector [deg] in its body frame (default pose: ground axes)."""
+    Rt = truth.nodes[truth.frame_index(s)].ops[0].R
+    return np.degrees(Rt @ Rotation.from_matrix(cal.R_body_sensor[s].T @ Rt).as_rotvec())
+
+
+def test_observable_part_recovered_unobservable_kept(world):
+    """Noise-free walking, 3 deg random mis-pose, heading exact (no data heading): the knee shows the femur's and
+    the tibia's rotations off its axis (body X, Y); they go to ~0; the rotation about the knee axis (body Z) and
+    the pelvis's and torso's mountings (3-DOF joints only) stay exactly at the static estimate."""
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=3.0, seed=0, noise_deg=0.0, heading_deg=0.0)
+    static = _static(model, table)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")   # walking excites every knee and ankle: no warning
+        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5))
+    assert mv.applied and mv.residual_after_deg < 0.15 < 1.0 < mv.residual_before_deg
+    for s in LEGS:
+        e0, e1 = _error_body(static, truth, s), _error_body(mv.calibration, truth, s)
+        assert np.hypot(*e0[:2]) > 0.5, (s, e0)
+        assert np.hypot(*e1[:2]) < 0.2, (s, e1)
+        assert e1[2] == pytest.approx(e0[2], abs=0.02)   # about the hinge axis: unobservable, kept
+        assert mv.sensors[s].refined and mv.sensors[s].observed_dof == 2
+    # pelvis and torso (3-DOF joints only): their own mountings unobservable, kept; only the common calibration
+    # heading (about the vertical, the legs' mean; small here) turns them, both alike
+    dy = []
+    for s in ("pelvis_imu", "torso_imu"):
+        e0, e1 = _error_body(static, truth, s), _error_body(mv.calibration, truth, s)
+        assert e1[[0, 2]] == pytest.approx(e0[[0, 2]], abs=0.01)
+        dy.append(e1[1] - e0[1])
+    assert abs(dy[0]) < 1.0 and dy[0] == pytest.approx(dy[1], abs=0.01)
+
+
+def test_no_op_without_motion(world):
+    """A window inside the static pose: every joint named with the movement it needs, static calibration kept."""
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=0.0, seed=1)
+    static = _static(model, table)
+    with pytest.warns(UserWarning, match=r"joint knee_r \(knee_angle_r\) moved only \d\.\d deg.*flex and extend"):
+        mv = refine_mountings(model, table, static, settings=RefineSettings(window_s=(0.0, 1.9)))
+    assert not mv.applied and mv.calibration is static
+    assert "static calibration kept" in mv.report_lines()[0] + " ".join(mv.notes)
+    assert all(not s.refined and s.angle_deg == 0 for s in mv.sensors.values())
+
+
+def test_no_op_with_tiny_motion(world):
+    """Leg joints moving a tenth of normal walking (knee range ~6 deg < 15): not applied."""
+    d, truth, model, motion = world
+    small = dataclasses.replace(motion, values=motion.values.copy())
+    for j in M.JOINTS + ["pelvis_tilt", "pelvis_list", "pelvis_rotation", "subtalar_angle_r", "subtalar_angle_l"]:
+        k = small.labels.index(j)
+        small.values[:, k] = small.values[0, k] + 0.1 * (small.values[:, k] - small.values[0, k])
+    table = M.data(truth, small, mispose_deg=3.0, seed=2)
+    static = _static(model, table)
+    with pytest.warns(UserWarning, match="knee_l"):
+        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5))
+    assert not mv.applied
+    assert all(np.array_equal(mv.calibration.R_body_sensor[s], static.R_body_sensor[s]) for s in static.R_body_sensor)
+
+
+def test_sensor_missing_in_the_window_is_kept(world):
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=3.0, seed=3, noise_deg=0.0, heading_deg=0.0)
+    static = _static(model, table)
+    q = table.sensors["calcn_l_imu"].quat
+    q[table.time_s > 3.0] = np.nan
+    with pytest.warns(UserWarning, match=r"calcn_l_imu has data on only \d+% of the refinement window"):
+        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5))
+    assert mv.applied and not mv.sensors["calcn_l_imu"].refined
+    assert np.array_equal(mv.calibration.R_body_sensor["calcn_l_imu"], static.R_body_sensor["calcn_l_imu"])
+    # the left knee still refines its femur and tibia (the ankle joint drops out with the foot sensor)
+    assert mv.sensors["tibia_l_imu"].refined and np.hypot(*_error_body(mv.calibration, truth, "tibia_l_imu")[:2]) < 0.3
+
+
+def test_perfect_pose_not_made_worse(world):
+    """Perfect calibration pose, noise 1 deg/axis and a 40 deg data heading (static + heading refinement first):
+    with the refinement no coordinate is worse by more than 0.02 deg (the issue's target), 2 seeds."""
+    d, truth, model, motion = world
+    worse = []
+    for seed in range(2):
+        tab = M.data(truth, motion, mispose_deg=0.0, seed=seed)
+        hand = M.data(truth, motion, mispose_deg=0.0, seed=seed, heading_deg=0.0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            out = M.methods(model, truth, motion, tab, hand)
+        worse.append(out["static+heading+movement"][0] - out["static+heading"][0])
+    worse = np.mean(worse, axis=0)
+    assert np.all(worse <= 0.02), dict(zip(M.JOINTS, worse.round(3)))
+
+
+def test_native_calibrate_records_the_refinement(world, tmp_path):
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=3.0, seed=4)
+    write_sto(table, tmp_path / "t.sto")
+    kw = dict(base_imu="pelvis_imu", base_heading="x", sensor_to_opensim_deg=np.degrees(M.SO),
+              static_window_s=(0.0, 1.5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        a = native_calibrate(d / "model.osim", tmp_path / "t.sto", tmp_path / "a.osim", refine_mountings_mode="none",
+                             **kw)
+        b = native_calibrate(d / "model.osim", tmp_path / "t.sto", tmp_path / "b.osim", refine_window_s=(2.0, 9.0),
+                             refine_mountings_mode="movement", **kw)
+    assert a.movement is None and "refinement" not in read_calibration_record(tmp_path / "a.osim")
+    rec = read_calibration_record(tmp_path / "b.osim")["refinement"]
+    assert rec["applied"] and rec["window_s"] == [2.0, 9.0]
+    assert rec["sensors"]["tibia_r_imu"]["refined"] and rec["sensors"]["tibia_r_imu"]["angle_deg"] > 0.5
+    assert "observed through knee_r" in rec["sensors"]["tibia_r_imu"]["reason"]
+    assert any("knee_r" in line for line in b.lines)
+    json.dumps(rec)
+    # the written frames are the refined ones: the legs' off-axis mounting errors (against the truth's frames)
+    # shrink, and IK through the file gives better hip adduction (what they feed; 3 deg random mis-pose)
+    from imukin.model import load_osim
+    ma, mb = load_osim(tmp_path / "a.osim"), load_osim(tmp_path / "b.osim")
+    off = {}
+    for name, m in (("a", ma), ("b", mb)):
+        off[name] = np.mean([np.hypot(*_error_body(type("C", (), {"R_body_sensor": {
+            s: m.nodes[m.frame_index(s)].ops[0].R}})(), truth, s)[:2]) for s in LEGS])
+    assert off["b"] < 0.5 < 1.5 < off["a"], off
+    errs = {}
+    for name in ("a", "b"):
+        native_ik(tmp_path / f"{name}.osim", tmp_path / "t.sto", tmp_path / f"{name}.mot")
+        mot = read_mot(tmp_path / f"{name}.mot")
+        sel = mot.time_s > 2.5
+        errs[name] = np.mean([np.sqrt(np.mean((mot.column(j)[sel] - motion.column(j)[sel]) ** 2))
+                              for j in ("hip_adduction_r", "hip_adduction_l")])
+    assert errs["b"] < errs["a"] - 0.05, errs
+    # the frame written is the static one turned by the recorded rotation
+    ma, mb = load_osim(tmp_path / "a.osim"), load_osim(tmp_path / "b.osim")
+    for s in ("tibia_r_imu", "femur_l_imu"):
+        Rs = ma.nodes[ma.frame_index(s)].ops[0].R
+        Rr = mb.nodes[mb.frame_index(s)].ops[0].R
+        rot = Rotation.from_rotvec(np.radians(rec["sensors"][s]["rotation_deg"])).as_matrix()
+        assert np.allclose(Rs @ rot, Rr, atol=1e-6)
+
+
+def test_bad_settings(world, tmp_path):
+    d, truth, model, motion = world
+    with pytest.raises(InputError, match="t0 < t1"):
+        RefineSettings(window_s=(5.0, 3.0))
+    table = M.data(truth, motion, mispose_deg=0.0, seed=0)
+    with pytest.raises(InputError, match="holds 0 frames"):
+        refine_mountings(model, table, _static(model, table), settings=RefineSettings(window_s=(50.0, 60.0)))
+    write_sto(table, tmp_path / "t.sto")
+    with pytest.raises(ConfigError, match="refinement is off"):
+        native_calibrate(d / "model.osim", tmp_path / "t.sto", tmp_path / "x.osim", refine_mountings_mode="none",
+                         refine_window_s=(2, 5))
+    with pytest.raises(ConfigError, match="not one of"):
+        native_calibrate(d / "model.osim", tmp_path / "t.sto", tmp_path / "x.osim", refine_mountings_mode="yes")
+
+
+def test_config_keys_checked(tmp_path):
+    from imukin.config import load_config
+    for body, msg in (('refine = "movment"', "not one of 'movement', 'none'"),
+                      ("refine_window_s = [5.0, 2.0]", "t0 must be before t1"),
+                      ("refine_window_s = [1.0]", "must be 2 numbers"),
+                      ('refine = "none"\nrefine_window_s = [1.0, 2.0]', "refine = \"none\"")):
+        p = tmp_path / "c.toml"
+        p.write_text(f'[trial]\nmodel = "m.osim"\norientations = "o.sto"\n[calibration]\n{body}\n')
+        with pytest.raises(ConfigError, match=msg):
+            load_config(p)
+    p.write_text('[trial]\nmodel = "m.osim"\norientations = "o.sto"\n[calibration]\nrefine = "movement"\n'
+                 "refine_window_s = [2.0, 9.5]\n")
+    assert load_config(p)["calibration"]["refine_window_s"] == [2.0, 9.5]
