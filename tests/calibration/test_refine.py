@@ -195,3 +195,24 @@ def test_config_keys_checked(tmp_path):
     p.write_text('[trial]\nmodel = "m.osim"\norientations = "o.sto"\n[calibration]\nrefine = "movement"\n'
                  "refine_window_s = [2.0, 9.5]\n")
     assert load_config(p)["calibration"]["refine_window_s"] == [2.0, 9.5]
+
+
+def test_cli_refine_options(world, tmp_path, capsys):
+    """`imukin calibrate --refine movement --refine-window`: refined and said so; a bad window is one error line,
+    exit 2, nothing written."""
+    from imukin.cli.main import is_progress_line, main
+    d, truth, model, motion = world
+    write_sto(M.data(truth, motion, mispose_deg=3.0, seed=5), tmp_path / "t.sto")
+    base = ["calibrate", "--model", str(d / "model.osim"), "--orientations", str(tmp_path / "t.sto"),
+            "--sensor-to-opensim", "-90", "0", "0", "--base-imu", "pelvis_imu", "--base-heading", "x",
+            "--static-window", "0", "1.5"]
+    for extra, msg in ((["--refine-window", "6", "3"], "t0 < t1"),
+                       (["--refine", "none", "--refine-window", "2", "5"], "refinement is off")):
+        assert main(base + extra + ["-o", str(tmp_path / "bad.osim")]) == 2
+        err = [ln for ln in capsys.readouterr().err.splitlines() if not is_progress_line(ln)]
+        assert len(err) == 1 and err[0].startswith("imukin: error:") and msg in err[0], err
+        assert not (tmp_path / "bad.osim").exists()
+    assert main(base + ["--refine", "movement", "--refine-window", "2", "9", "-o", str(tmp_path / "ok.osim")]) == 0
+    out = capsys.readouterr().out
+    assert "movement refinement over 2.00-9.00 s" in out and "tibia_r_imu: refined by" in out
+    assert read_calibration_record(tmp_path / "ok.osim")["refinement"]["applied"]
