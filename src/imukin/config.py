@@ -243,7 +243,7 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
         orient = odir / f"{stem}.sto"
         mset = {"mapping": str(mp), "rate_hz": rate, "fusion": fu}
         stages.append(Stage("read", [mp] + ([data] if data is not None else []), mset, [orient],
-                            lambda: _run_mapped_trial(mp, data, rate, fu, orient)))
+                            lambda fu=fu: _run_mapped_trial(mp, data, rate, fu, orient)))  # fu bound now: reset below
         fu = None  # fused by the read stage, if asked
         raw = orient
     else:

@@ -208,3 +208,26 @@ def test_convert_apdm_mapping_cli_errors(tmp_path, capsys):
     (tmp_path / "n.xml").write_text("<OpenSimDocument><IMUPlacer/></OpenSimDocument>")
     assert main(["opensense", "convert", str(tmp_path / "n.xml"), "-o", str(tmp_path / "o.sto")]) == 2
     assert "APDMDataReaderSettings" in capsys.readouterr().err
+
+
+def test_run_fuses_a_mapped_raw_trial(tmp_path):
+    """`imukin run` with [trial] mapping and [fusion]: the read stage fuses the raw signals (regression: the
+    stage once read [fusion] after it had been cleared, so the trial went on with the vendor's orientations)."""
+    from imukin.config import run_config
+    from imukin.io import read_sto
+    from imukin.workflow import fuse_table, read_mapped_trial
+    from tests.conftest import EXAMPLE
+    f = need(APDM)
+    model = need(EXAMPLE / "Rajagopal_2015.osim")
+    mp = _apdm_settings(tmp_path / "a.xml", [("Upper", "pelvis_imu"), ("Lower", "tibia_r_imu")])
+    (tmp_path / "c.toml").write_text(
+        f'[trial]\nmodel = "{model}"\nmapping = "a.xml"\norientations = "{f}"\n'
+        '[fusion]\nmethod = "madgwick"\n[calibration]\nrefine = "none"\n[ik]\ntime_s = [0.0, 0.5]\n'
+        '[output]\ndir = "out"\n')
+    run_config(tmp_path / "c.toml")
+    got = read_sto(tmp_path / "out" / f"{f.stem}_orientations.sto").orientations()
+    raw = read_mapped_trial(mp, f, None)
+    want = fuse_table(raw, "madgwick", None)[0].orientations()
+    vendor = raw.orientations()
+    assert np.abs(np.abs(np.sum(got * want, axis=-1)) - 1).max() < 1e-9  # the fused trial, q ~ -q
+    assert np.abs(np.abs(np.sum(got * vendor, axis=-1)) - 1).max() > 1e-3  # not the vendor's orientations
