@@ -392,3 +392,24 @@ def test_rajagopal_couplers_locks_and_bounds_against_opensim(rajagopal, opensim,
         assert np.abs(out.result.q[:, k] - model.complete(out.result.q)[:, k]).max() > 1e-8
         j = model.coord_index("subtalar_angle_r")
         assert np.abs(out.result.q[:, j] - model.default_q[j]).max() > 1e-6
+
+
+@pytest.mark.parametrize("lead, markers", [(2, "all"), (5, "all"), (5, 20)])
+def test_blank_leading_frames_do_not_derail_the_rest(lead, markers):
+    """Frames whose markers cannot determine the pose are NaN; the frames after them are the same minimum as
+    without them, in batch and streaming (found cold: two blank leading frames made every later frame diverge,
+    the extrapolated warm start reaching from the held start pose into the first solved frame)."""
+    model = load_osim(need(GAIT / "subject01_simbody.osim"))
+    t = read_trc(need(GAIT / "subject01_walk1.trc"))
+    n = 30
+    P = t.positions_m[:n].copy()
+    P[:lead, :(None if markers == "all" else markers)] = np.nan
+    w = {m: 1.0 for m in model.marker_names if m in t.names}
+    ref = MarkerIK(model, w).solve(t.time_s[:n], t.positions_m[:n], t.names)
+    got = MarkerIK(model, w).solve(t.time_s[:n], P, t.names)
+    assert np.isnan(got.q[:lead]).any(axis=1).all()
+    np.testing.assert_allclose(got.q[lead:], ref.q[lead:], rtol=0, atol=1e-6)
+    assert np.nanmax(got.rms_m[lead:]) < 0.05
+    st = MarkerIK(model, w).streaming(marker_names=t.names)
+    q = np.array([st.update(P[i]) for i in range(n)])
+    np.testing.assert_allclose(q[lead:], ref.q[lead:], rtol=0, atol=1e-6)

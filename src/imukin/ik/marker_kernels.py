@@ -439,18 +439,23 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
     nf = free.shape[0]
     H_keep = np.zeros((nf, nf))
     D_keep = np.zeros(nf)
+    # run: frames just before i solved with every coordinate determined. Only those may be extrapolated
+    # from or lend their Hessian: a frame whose markers were missing holds a stale pose, and extrapolating
+    # from it into the first solved frame after it throws the start far away (found cold: two blank
+    # leading frames made every later frame diverge)
+    run = 0
     for i in range(obs_all.shape[0]):
-        same = i >= 2
+        same = run >= 2
         for j in range(valid_all.shape[1] if same else 0):
             if valid_all[i, j] != valid_all[i - 1, j]:
                 same = False
                 break
-        if i >= 3:
+        if run >= 3:
             for k in range(free.shape[0]):
                 if not hold_all[i, k]:
                     c = free[k]
                     q[c] = min(max(3.0 * (q_out[i - 1, c] - q_out[i - 2, c]) + q_out[i - 3, c], lb[k]), ub[k])
-        elif i >= 2:
+        elif run >= 2:
             for k in range(free.shape[0]):
                 if not hold_all[i, k]:
                     c = free[k]
@@ -460,8 +465,13 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                             qt_coord, qt_value_all[i], qt_w, pen_w, active, node_parent, node_op0, node_op1,
                             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0,
                             fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
-                            pen_scale, max_iter, tol, i >= 2, err_out[i], loc_out[i], H_keep, D_keep, same)
+                            pen_scale, max_iter, tol, run >= 2, err_out[i], loc_out[i], H_keep, D_keep, same)
         for k in range(q.shape[0]):
             q_out[i, k] = q[k]
+        run += 1
+        for k in range(nf):
+            if hold_all[i, k]:
+                run = 0
+                break
         cost_out[i] = c
         it_out[i] = it

@@ -643,6 +643,7 @@ class StreamingMarkerIK:
         self._hold_cache: dict[bytes, np.ndarray] = {}
         self._n = 0  # frames solved (the first starts cold)
         self._prev = None
+        self._run = 0  # frames just before the next solved with every coordinate determined
         F = len(ik.free)
         self._H, self._D = np.zeros((F, F)), np.zeros(F)  # the last frame's Hessian (a start for the next)
         self._last_valid = None
@@ -661,16 +662,19 @@ class StreamingMarkerIK:
         obs = np.where(valid[:, None], obs, 0.0)
         st = self.ik.settings
         prev = self.q.copy()
-        if self._prev is not None:  # extrapolated warm start, as the batch solve
+        # as the batch solve: extrapolate only from frames solved with every coordinate determined (a frame
+        # with missing markers holds a stale pose, and extrapolating from it throws the start far away)
+        if self._run >= 2:
             f, keep = self.ik.free, ~hold
             self.q[f[keep]] = np.clip(2 * self.q[f[keep]] - self._prev[f[keep]], self.ik.lb[keep], self.ik.ub[keep])
         self.cost, self.iterations = mk.solve_frame(
             self.q, self.ik.free, self.ik.lb, self.ik.ub, hold, obs, valid, self._w, self._node, self._loc,
             self._ops, self._cols, self._nz, self._qt_c, self._qt_v, self._qt_w, self._pen_w, self._active, *self._margs,
-            st.max_iterations, st.tolerance, self._n > 0, self.errors_m, self.locations_m, self._H, self._D,
-            self._n > 1 and self._last_valid == key)
+            st.max_iterations, st.tolerance, self._run >= 1, self.errors_m, self.locations_m, self._H, self._D,
+            self._run >= 2 and self._last_valid == key)
         self._last_valid = key
         self._n += 1
+        self._run = 0 if hold.any() else self._run + 1
         self._prev = prev
         return self.q.copy()
 
