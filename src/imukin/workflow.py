@@ -834,6 +834,9 @@ def _marker_frames(time_s: np.ndarray, time_range, path) -> tuple[slice, list[st
     """OpenSim's frame selection: the range clipped to the data, then the rows nearest its two ends."""
     t0, t1 = time_range
     notes = []
+    if not t0 < t1:
+        raise ConfigError(f"time range {t0:g}-{t1:g} s: the start must come before the end", path=path,
+                          hint="fix <time_range> (or --time T0 T1)")
     if t0 > time_s[-1] + 1e-9 or t1 < time_s[0] - 1e-9:
         raise ConfigError(f"time range {t0:g}-{t1:g} s is outside the marker data ({time_s[0]:.3f}-{time_s[-1]:.3f} s)",
                           path=path, hint="fix <time_range> (or --time)")

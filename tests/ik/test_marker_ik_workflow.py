@@ -120,6 +120,9 @@ def test_native_marker_ik(trial, capsys):
     assert "markers" in out
     rc, out, err = _run(["ik", "--model", trial / "subject01_simbody.osim", "-o", trial / "x.mot"], capsys)
     assert rc == 2 and "give --orientations (IMU IK) or --markers (marker IK)" in err
+    rc, out, err = _run(["ik", "--model", trial / "subject01_simbody.osim", "--markers", trial / "subject01_walk1.trc",
+                         "--time", "1.6", "0.4", "-o", trial / "rev.mot"], capsys)
+    assert rc == 2 and "the start must come before the end" in err and not (trial / "rev.mot").exists()
 
 
 def _bad(trial, capsys, edit=None, trc_edit=None):
