@@ -217,7 +217,9 @@ def test_cli_writes_tables_and_plots(pair, tmp_path, capsys):
     # again without --overwrite: refused, nothing changed
     before = (out / "comparison.csv").read_bytes()
     assert main(["validate", str(pair[0]), str(pair[1]), "-o", str(out), "--coords", "knee_angle_r"]) == 2
-    assert "exists already" in capsys.readouterr().err and (out / "comparison.csv").read_bytes() == before
+    err = capsys.readouterr().err
+    assert "exists already" in err and (out / "comparison.csv").read_bytes() == before
+    assert "RMSE" not in err and "and 2 more" in err  # refused before comparing; the clash list is short
 
 
 def test_cli_json_stdout_holds_only_json(pair, tmp_path):

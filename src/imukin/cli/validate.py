@@ -133,8 +133,13 @@ def run_validate(a) -> list[str]:
         model = load_osim(a.model)
     kw = dict(coords=a.coords, sync=a.sync, offset=a.offset, max_lag_s=a.max_lag,
               static_window=tuple(a.static_window) if a.static_window else None, model=model)
-    results = [TrialComparison(s, t, compare(test, ref, **kw)) for test, ref, s, t in pairs]
     out = Path(a.output)
+    if not a.overwrite:  # the tables' names are fixed: refuse before computing (the plots are checked later)
+        from imukin.io.files import check_outputs
+        fixed = ["comparison.csv", "comparison.json", "comparison.md"] if len(pairs) == 1 else \
+            ["table.csv", "table.json", "table.md"]
+        check_outputs([out / f for f in fixed])
+    results = [TrialComparison(s, t, compare(test, ref, **kw)) for test, ref, s, t in pairs]
     for tc in results:
         pre = f"{tc.label}: " if len(results) > 1 else ""
         r = tc.result

@@ -155,7 +155,8 @@ def check_outputs(paths, *, overwrite: bool = False, hint: str | None = None) ->
         return paths
     clash = [p for p in paths if p.exists()]
     if clash:
-        more = f" (and {len(clash) - 1} more: {', '.join(str(p) for p in clash[1:])})" if len(clash) > 1 else ""
+        shown = ", ".join(str(p) for p in clash[1:4]) + (", ..." if len(clash) > 4 else "")
+        more = f" (and {len(clash) - 1} more: {shown})" if len(clash) > 1 else ""
         raise InputError(f"exists already{more}; not overwritten, nothing was written", path=clash[0],
                          hint=hint or "pass --overwrite to replace, or choose another output (-o)")
     return paths
