@@ -14,15 +14,7 @@ __all__ = ["add_arguments", "run"]
 FILL = ("auto", "spline", "pattern", "rigid", "pca", "none")   # imukin.apps.optical.FILL_METHODS (--help stays fast)
 
 
-def _frames(v: str) -> int:
-    import argparse
-    try:
-        n = int(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{v!r} is not a whole number of frames") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"{v} must be 0 or more frames")
-    return n
+from imukin.cli.markers import _frames  # noqa: E402 - the same --max-gap-frames as `imukin markers fill`
 
 
 def add_arguments(c) -> None:
