@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 
 from imukin.apps.openaxes import (COORD, OpenAxesSettings, arm_osim, find_scenarios, load_scenario, run_openaxes,
                                   sync_quality, truth_angle)
-from imukin.calibration.hinge import hinge_axes, hinge_heading, two_vector_rotation
+from imukin.calibration import functional_axes
+from imukin.calibration.hinge import hinge_heading, two_vector_rotation
 from imukin.cli.main import main
 from imukin.errors import InputError
 from imukin.io.storage import read_mot
@@ -54,11 +55,32 @@ def test_hinge_axes_recovers_known_axes():
     M1, M2 = Rotation.random(random_state=1), Rotation.random(random_state=2)   # sensor-to-segment
     g1 = M1.inv().apply(w1_seg) + 0.002 * rng.standard_normal((n, 3))
     g2 = M2.inv().apply(w2_seg) + 0.002 * rng.standard_normal((n, 3))
-    ax = hinge_axes(g1, g2, hint1=M1.inv().apply(j), hint2=M2.inv().apply(j))
-    assert np.degrees(np.arccos(ax.j1 @ M1.inv().apply(j))) < 0.5
-    assert np.degrees(np.arccos(ax.j2 @ M2.inv().apply(j))) < 0.5
-    with pytest.raises(InputError, match="rotate faster"):
-        hinge_axes(np.zeros((100, 3)), np.zeros((100, 3)))
+    # one hint fixes the global sign; the relative sign of the second axis comes from the data
+    ax = functional_axes(gyr1_rad_s=g1, gyr2_rad_s=g2, rate_hz=100.0, hint1=M1.inv().apply(j))
+    assert np.degrees(np.arccos(ax.axis1 @ M1.inv().apply(j))) < 0.5
+    assert np.degrees(np.arccos(ax.axis2 @ M2.inv().apply(j))) < 0.5
+    ax = functional_axes(gyr1_rad_s=g1, gyr2_rad_s=g2, rate_hz=100.0, hint1=-M1.inv().apply(j))
+    assert np.degrees(np.arccos(-ax.axis2 @ M2.inv().apply(j))) < 0.5     # both flip together
+    with pytest.raises(InputError, match="does not excite its axis"):
+        functional_axes(gyr1_rad_s=np.zeros((100, 3)), gyr2_rad_s=np.zeros((100, 3)), rate_hz=100.0)
+
+
+def test_hinge_axis_along_a_sensor_z_is_determined():
+    """An axis along a sensor's z (the spherical coordinates' pole) is as well determined as any other: the
+    refusal is about the movement, not the parameterisation (it refused every OpenAXES scenario before)."""
+    rng = np.random.default_rng(5)
+    n = 3000
+    j = np.array([0.0, 0.0, 1.0])
+    w1_seg = np.stack([0.4 * np.sin(np.linspace(0, 9, n)), 0.3 * np.cos(np.linspace(0, 7, n)),
+                       np.sin(np.linspace(0, 5, n))], 1)
+    th_dot = 1.5 * np.cos(np.linspace(0, 20, n))
+    Rrel = Rotation.from_rotvec((np.cumsum(th_dot) / 100.0)[:, None] * j)
+    w2_seg = Rrel.inv().apply(w1_seg) + th_dot[:, None] * j
+    g1 = w1_seg + 0.005 * rng.standard_normal((n, 3))            # sensors aligned with their segments: axis = +z
+    g2 = w2_seg + 0.005 * rng.standard_normal((n, 3))
+    ax = functional_axes(gyr1_rad_s=g1, gyr2_rad_s=g2, rate_hz=100.0, hint1=j)
+    assert np.degrees(np.arccos(ax.axis1 @ j)) < 0.5 and np.degrees(np.arccos(ax.axis2 @ j)) < 0.5
+    assert ax.axis_sd_deg < 0.5
 
 
 def test_hinge_heading_and_two_vector_rotation():

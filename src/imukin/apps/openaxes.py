@@ -14,8 +14,8 @@ For every scenario, imukin's pipeline from the raw signals (6D):
    (rows repeated where the IMU recording did not cover the truth's span); a scenario failing it is reported
    as unusable and not scored;
 2. fusion, :func:`imukin.fusion.fuse` (``settings.fusion``, 6D) of each IMU;
-3. calibration from the IMU data (:mod:`imukin.calibration.hinge`): the hinge axis in both sensor frames from the
-   gyroscopes (Seel et al. 2012); the relative heading of the two 6D estimates from that axis (a hinge fixes
+3. calibration from the IMU data (:func:`imukin.calibration.functional_axes`, :mod:`imukin.calibration.hinge`): the
+   hinge axis in both sensor frames from the gyroscopes (Seel et al. 2012); the relative heading of the two 6D estimates from that axis (a hinge fixes
    it); each sensor's mounting on its link from the axis and the direction of gravity at the first sample, with
    the robot's start pose (as its controller reports it: the truth's first sample, nothing later) giving
    gravity in each link frame;
@@ -26,8 +26,10 @@ For every scenario, imukin's pipeline from the raw signals (6D):
 
 The one thing 6D data cannot tell: with the hinge horizontal (it is, on this arm), turning both IMUs' axis
 estimates around gives the mirror-image motion with identical gyroscope and inclination signals. Which way the
-hinge axis points in each sensor is taken from the setup (``settings.axis_hint``: the sensor axis the hinge
-runs along, with its direction, as the IMUs are strapped on), not from the data.
+hinge axis points is taken from the setup (``settings.axis_hint``: the radius IMU's axis the hinge runs along,
+with its direction, as the IMU is strapped on). The carpus IMU's axis sign relative to it comes from the data
+(:func:`imukin.calibration.functional_axes`: with the wrong relative sign the integrated hinge rate also gathers
+the radius link's own turning about the parallel shoulder and elbow axes).
 
 Outputs in OUT: ``<scenario>/joint_angle.mot`` (``radius_carpus`` [deg], time from the scenario's first truth
 sample), ``<scenario>/arm.osim`` (the calibrated model), ``<scenario>/joint_angle.png``; ``scenarios.csv``,
@@ -47,7 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from imukin.calibration.hinge import hinge_axes, hinge_heading, two_vector_rotation
+from imukin.calibration.functional import functional_axes
+from imukin.calibration.hinge import hinge_heading, two_vector_rotation
 from imukin.errors import ImukinError, InputError
 from imukin.fusion import fuse
 from imukin.ik import OrientationIK
@@ -76,8 +79,8 @@ class OpenAxesSettings:
 
     fusion: :func:`imukin.fusion.fuse` method, 6D, with ``fusion_params`` (its parameters by name);
     axis_min_rate_rad_s: samples used for the hinge axis;
-    axis_hint: the sensor-frame direction the hinge axis runs along on both IMUs (sign of the axis, see the
-    module docstring); heading_window_s: averaging window of the relative heading; skip_s: start of the scored
+    axis_hint: the radius IMU's sensor-frame direction the hinge axis runs along (its global sign, see the
+    module docstring; the carpus IMU's relative sign is from the data); heading_window_s: averaging window of the relative heading; skip_s: start of the scored
     span [s]; sync: min_speed_r (Pearson r of |gyro| against the truth's angular speed, per IMU), pad_min_s
     (identical consecutive rows counted as padding from this length), moving_rad_s (truth moving above this),
     max_padded_moving_s (padding allowed while the robot moves), max_lag_s (lag of |gyro| against the truth);
@@ -466,19 +469,24 @@ def run_scenario(sc: Scenario, settings: OpenAxesSettings | None = None, sync: S
         fr = fuse(sc.gyr[link], sc.acc[link], rate_hz=rate, method=st.fusion, **st.fusion_params)
         R[link] = quat_to_matrix(fr.quat)
         gyr[link] = sc.gyr[link] - (fr.bias if fr.bias is not None else 0.0)
-    hint = np.asarray(st.axis_hint, float)
-    ax = hinge_axes(gyr["radius"], gyr["carpus"], min_rate_rad_s=st.axis_min_rate_rad_s, hint1=hint, hint2=hint)
-    if ax.rms_rad_s > st.max_axis_residual_rad_s:
+    # the relative sign of the two axes comes from the data (functional_axes); only the global one, which 6D
+    # data cannot give (module docstring), from the radius IMU's hint
+    try:
+        fa = functional_axes(gyr1_rad_s=gyr["radius"], gyr2_rad_s=gyr["carpus"], rate_hz=rate, joint=COORD,
+                             min_rate_rad_s=st.axis_min_rate_rad_s, hint1=np.asarray(st.axis_hint, float))
+    except InputError as exc:
+        return ScenarioResult(sc.name, False, f"hinge axis not determined: {exc}; not scored", sync=sync)
+    if fa.residual > st.max_axis_residual_rad_s:
         return ScenarioResult(sc.name, False, f"the two IMUs do not turn about one hinge: joint-axis residual "
-                              f"{ax.rms_rad_s:.3f} rad/s RMS (> {st.max_axis_residual_rad_s:g}); not scored",
-                              sync=sync, calibration={"axis_residual_rad_s": ax.rms_rad_s})
-    delta = hinge_heading(matrix_to_quat(R["radius"]), matrix_to_quat(R["carpus"]), ax.j1, ax.j2, rate_hz=rate,
+                              f"{fa.residual:.3f} rad/s RMS (> {st.max_axis_residual_rad_s:g}); not scored",
+                              sync=sync, calibration={"axis_residual_rad_s": fa.residual})
+    delta = hinge_heading(matrix_to_quat(R["radius"]), matrix_to_quat(R["carpus"]), fa.axis1, fa.axis2, rate_hz=rate,
                           window_s=st.heading_window_s)
     R["carpus"] = _rz(delta) @ R["carpus"]           # carpus IMU in the radius IMU's earth frame
     # mountings: hinge axis exactly, gravity at the start pose as well as it allows
     up = np.array([0.0, 0.0, 1.0])
     M, R0 = {}, {}
-    for link, j in (("radius", ax.j1), ("carpus", ax.j2)):
+    for link, j in (("radius", fa.axis1), ("carpus", fa.axis2)):
         R_base_link0 = quat_to_matrix(sc.truth[link][0])
         M[link] = two_vector_rotation(j, R[link][0].T @ up, HINGE_AXIS_LINK, R_base_link0.T @ up)
         R0[link] = R_base_link0
@@ -492,8 +500,8 @@ def run_scenario(sc: Scenario, settings: OpenAxesSettings | None = None, sync: S
     est = np.degrees(ik.q[:, ik.coordinate_names.index(COORD)])
     tru = np.degrees(truth_angle(sc.truth["radius"], sc.truth["carpus"]))
     stats = error_stats(est, tru, sc.time_s, st.skip_s)
-    calib = {"j_radius_sensor": ax.j1.tolist(), "j_carpus_sensor": ax.j2.tolist(),
-             "axis_residual_rad_s": ax.rms_rad_s, "axis_samples": ax.n_used,
+    calib = {"j_radius_sensor": fa.axis1.tolist(), "j_carpus_sensor": fa.axis2.tolist(),
+             "axis_residual_rad_s": fa.residual, "axis_samples": fa.n_used,
              "heading_offset_deg": {"start": float(np.degrees(delta[0])), "end": float(np.degrees(delta[-1])),
                                     "range": float(np.degrees(np.ptp(np.unwrap(delta))))},
              "ground_tilt_deg": tilt, "fusion": st.fusion,

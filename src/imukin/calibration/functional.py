@@ -38,7 +38,8 @@ class FunctionalAxes:
     source: "gyroscope" or "orientation"; residual: RMS fit residual, ``residual_unit`` says of what
     ("rad/s": Seel's ``|g1 x j1| - |g2 x j2|``; "deg": the angle by which the motion leaves the joint's
     constraint); range_deg: range of motion (2nd-98th percentile) about each axis, (dof,);
-    axes_angle_deg: 2-DOF only, the fixed angle between the axes; n_used: samples used; notes: caveats."""
+    axes_angle_deg: 2-DOF only, the fixed angle between the axes; n_used: samples used; notes: caveats;
+    axis_sd_deg: from gyroscopes, the axes' uncertainty implied by the fit (residual over determination)."""
 
     dof: int
     axis1: np.ndarray
@@ -51,13 +52,15 @@ class FunctionalAxes:
     joint: str = "joint"
     axes_angle_deg: float | None = None
     notes: list[str] = field(default_factory=list)
+    axis_sd_deg: float | None = None
 
     def report_lines(self) -> list[str]:
         f = lambda v: "(" + ", ".join(f"{x:+.4f}" for x in v) + ")"  # noqa: E731
         rng = ", ".join(f"{r:.1f}" for r in self.range_deg)
         out = [f"{self.joint}: {self.dof}-DOF functional axes from {self.source}s ({self.n_used} samples): "
                f"axis 1 {f(self.axis1)} in frame 1, axis 2 {f(self.axis2)} in frame 2; fit residual RMS "
-               f"{self.residual:.4g} {self.residual_unit}; range of motion {rng} deg"]
+               f"{self.residual:.4g} {self.residual_unit}; range of motion {rng} deg"
+               + (f"; axis uncertainty {self.axis_sd_deg:.2g} deg" if self.axis_sd_deg is not None else "")]
         return out + self.notes
 
 
@@ -146,6 +149,14 @@ def _two_dof_orientations(R12: np.ndarray):
     return j1, j2, float(np.degrees(np.sqrt(np.mean(err ** 2)))), np.array([r1, r2]), float(np.degrees(np.arccos(c)))
 
 
+def _tangent_basis(j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors orthogonal to the unit vector ``j`` and to each other."""
+    h = np.eye(3)[int(np.argmin(np.abs(j)))]
+    u = np.cross(j, h)
+    u /= np.linalg.norm(u)
+    return u, np.cross(j, u)
+
+
 def _hinge_gyroscopes(g1, g2, rate_hz, min_rate_rad_s, max_samples):
     from scipy.optimize import least_squares
     ok = np.all(np.isfinite(g1), axis=1) & np.all(np.isfinite(g2), axis=1)
@@ -179,15 +190,23 @@ def _hinge_gyroscopes(g1, g2, rate_hz, min_rate_rad_s, max_samples):
         j2 = -j2
         th_m = th_p
     theta = th_m
-    # determination: smallest singular value of the residual's Jacobian per sample [rad/s per rad]
-    J = best.jac
+    # determination: smallest singular value of the residual's Jacobian per sample [rad/s per rad], taken with
+    # respect to tilts of each axis in its tangent plane: the spherical coordinates' own Jacobian is singular
+    # at their poles (an axis along a sensor's z), which is no property of the movement
+    cols = []
+    for g, j, sign in ((a, j1, 1.0), (b, j2, -1.0)):
+        c = np.cross(g, j)
+        n = np.maximum(np.linalg.norm(c, axis=1), 1e-12)
+        for t in _tangent_basis(j):
+            cols.append(sign * np.einsum("ij,ij->i", c, np.cross(g, t)) / n)
+    J = np.stack(cols, axis=1)
     sv = np.linalg.svd(J / np.sqrt(len(idx)), compute_uv=False)
     return j1, j2, float(np.sqrt(np.mean(best.fun ** 2))), np.array([_range_deg(theta)]), int(idx.size), float(sv[-1])
 
 
 def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None = None, q1=None, q2=None,
                     dof: int = 1, joint: str = "joint", min_range_deg: float = 10.0, min_rate_rad_s: float = 0.05,
-                    min_determination_rad_s: float = 0.05, hint1=None, hint2=None,
+                    min_determination_rad_s: float = 0.01, max_axis_sd_deg: float = 2.0, hint1=None, hint2=None,
                     max_samples: int = 5000) -> FunctionalAxes:
     """The axes of a 1-DOF (``dof=1``) or 2-DOF (``dof=2``) joint between frames 1 and 2.
 
@@ -199,7 +218,9 @@ def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None =
 
     Refuses (InputError naming ``joint``) when the range of motion about an axis is below ``min_range_deg``
     or, from gyroscopes, when the axes are not determined (the smallest singular value of Seel's residual
-    Jacobian per sample below ``min_determination_rad_s``: segment 1 must turn too). ``hint1`` / ``hint2``
+    Jacobian per sample, with respect to tilts of either axis, below ``min_determination_rad_s``, or the axis
+    uncertainty it implies, ``residual / (determination sqrt(n))``, above ``max_axis_sd_deg``: segment 1 must
+    turn too). ``hint1`` / ``hint2``
     ((3,)): the sign of each axis is chosen so that its dot product with the hint is positive."""
     if dof not in (1, 2):
         raise InputError(f"functional_axes: dof must be 1 or 2, not {dof!r} (a 3-DOF joint has no fixed axis)")
@@ -252,11 +273,14 @@ def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None =
             _refuse(joint, 1, [0.0], min_range_deg, "gyroscope", "")
         j1, j2, resid, rng, n, det = r
         out = FunctionalAxes(1, j1, j2, "gyroscope", resid, "rad/s", rng, n, joint, None, notes)
-        if det < min_determination_rad_s and rng[0] >= min_range_deg:
+        sd_deg = float(np.degrees(resid / (det * np.sqrt(n)))) if det > 0 else float("inf")
+        if (det < min_determination_rad_s or sd_deg > max_axis_sd_deg) and rng[0] >= min_range_deg:
             raise InputError(f"joint '{joint}': the gyroscopes do not determine the hinge axis in both frames "
-                             f"(determination {det:.3f} < {min_determination_rad_s:g} rad/s): one segment "
-                             "only turns about the hinge", hint="move the joint while also turning the parent "
-                                                                "segment in other directions (Seel et al. 2012)")
+                             f"(determination {det:.3f} rad/s, limit {min_determination_rad_s:g}; axis uncertainty "
+                             f"{sd_deg:.2g} deg, limit {max_axis_sd_deg:g}): one segment only turns about the hinge",
+                             hint="move the joint while also turning the parent segment in other directions "
+                                  "(Seel et al. 2012)")
+        out.axis_sd_deg = sd_deg
         notes.append("gyroscopes give each axis up to its sign: hint1/hint2 fix it" if hint1 is None else "")
         out.notes = [x for x in notes if x]
     if np.any(out.range_deg < min_range_deg):
