@@ -1,0 +1,669 @@
+"""``imukin live``: joint angles (and predicted ones) in real time, one sample at a time (docs/live.md).
+
+Sources: UDP packets in imukin's live format (:func:`encode_names`, :func:`encode_sample`; documented in
+docs/live.md), a Lab Streaming Layer stream (pylsl), or ``replay:FILE[@RATE]`` (any file imukin reads, played at
+its own rate or RATE times it through the same packet decoder). Each sample: streaming fusion (raw
+acc/gyr(/mag), :func:`imukin.fusion.stream`) or orientations as sent -> the calibrated model's data rotation ->
+streaming IK (:meth:`imukin.ik.OrientationIK.streaming`) -> optional prediction
+(:class:`imukin.predict.streaming.StreamingPredictor`) -> sinks (a .mot written atomically at the end, UDP, LSL).
+
+Missing packets (sequence gaps), late or duplicated packets, malformed packets and per-sensor dropouts are
+counted and never stop the loop; a stream whose sensors the model lacks is one :class:`ModelError` naming them.
+End-to-end latency is measured per frame from the packet's arrival to the last sink's return.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from imukin.errors import ConfigError, InputError, ModelError
+from imukin.io import MotionTable, write_mot
+from imukin.io.files import check_outputs
+from imukin.io.opensim_xml import closest
+from imukin.model import load_osim, read_calibration_record
+from imukin.rotation import matrix_to_quat, quat_mul, space_fixed_xyz
+from imukin.calibration.placer import world_vertical_rotation
+
+__all__ = ["MAGIC", "VERSION", "KIND_NAMES", "KIND_QUAT", "KIND_RAW6", "KIND_RAW9", "KIND_ANGLES", "KIND_END",
+           "HEADER", "Packet", "PacketError", "encode_names", "encode_sample", "encode_end", "decode",
+           "table_packets", "send_packets", "LiveSettings", "LiveStats", "LiveRunner", "run_live", "parse_source"]
+
+MAGIC = b"IMKL"
+VERSION = 1
+KIND_NAMES, KIND_QUAT, KIND_RAW6, KIND_RAW9, KIND_ANGLES, KIND_END = 0, 1, 2, 3, 4, 5
+#: magic, version, kind, count, sequence number, timestamp [s] (little-endian, 20 bytes)
+HEADER = struct.Struct("<4sBBHId")
+_NVAL = {KIND_QUAT: 4, KIND_RAW6: 6, KIND_RAW9: 9}
+
+
+class PacketError(ValueError):
+    """A packet that is not in imukin's live format (counted as malformed, never raised out of the loop)."""
+
+
+@dataclass
+class Packet:
+    """One decoded packet. ``kind``: KIND_*; ``seq``; ``time_s``; for KIND_NAMES ``names`` and ``rate_hz``;
+    for data ``ids`` (K,) sensor indices into the announced names and ``values`` (K, 4|6|9) float64."""
+
+    kind: int
+    seq: int
+    time_s: float
+    names: list[str] = field(default_factory=list)
+    rate_hz: float = 0.0
+    ids: np.ndarray | None = None
+    values: np.ndarray | None = None
+
+
+def encode_names(names, rate_hz: float, kind: int) -> bytes:
+    """The announcement: the sensor names (index = id in data packets), the rate and the data kind to follow."""
+    body = struct.pack("<dB", float(rate_hz), int(kind)) + "\n".join(names).encode("utf-8")
+    return HEADER.pack(MAGIC, VERSION, KIND_NAMES, len(names), 0, 0.0) + body
+
+
+def encode_sample(kind: int, seq: int, time_s: float, ids, values) -> bytes:
+    """One sample of K sensors: ids (K,) and values (K, n) as float32 (quat: w x y z; raw6: gyr [rad/s],
+    acc [m/s^2]; raw9: + mag, any unit)."""
+    ids = np.asarray(ids, dtype="<u2")
+    vals = np.asarray(values, dtype="<f4").reshape(len(ids), _NVAL.get(kind, -1) if kind in _NVAL else -1)
+    rec = np.empty(len(ids), dtype=[("id", "<u2"), ("v", "<f4", (vals.shape[1],))])
+    rec["id"] = ids
+    rec["v"] = vals
+    return HEADER.pack(MAGIC, VERSION, kind, len(ids), seq & 0xFFFFFFFF, float(time_s)) + rec.tobytes()
+
+
+def encode_end(seq: int) -> bytes:
+    return HEADER.pack(MAGIC, VERSION, KIND_END, 0, seq & 0xFFFFFFFF, 0.0)
+
+
+def encode_angles(seq: int, time_s: float, values) -> bytes:
+    v = np.asarray(values, dtype="<f4")
+    return HEADER.pack(MAGIC, VERSION, KIND_ANGLES, v.size, seq & 0xFFFFFFFF, float(time_s)) + v.tobytes()
+
+
+def decode(buf: bytes) -> Packet:
+    """Parse one packet; :class:`PacketError` when it is not a valid version-1 packet."""
+    if len(buf) < HEADER.size:
+        raise PacketError(f"{len(buf)} bytes, shorter than the {HEADER.size}-byte header")
+    magic, ver, kind, count, seq, t = HEADER.unpack_from(buf)
+    if magic != MAGIC:
+        raise PacketError(f"bad magic {magic!r}")
+    if ver != VERSION:
+        raise PacketError(f"version {ver}, this imukin reads version {VERSION}")
+    body = buf[HEADER.size:]
+    if kind == KIND_NAMES:
+        if len(body) < 9:
+            raise PacketError("names packet without rate and kind")
+        rate, dkind = struct.unpack_from("<dB", body)
+        try:
+            names = body[9:].decode("utf-8").split("\n") if count else []
+        except UnicodeDecodeError:
+            raise PacketError("names are not UTF-8") from None
+        if len(names) != count or dkind not in _NVAL or not (np.isfinite(rate) and rate > 0):
+            raise PacketError(f"names packet: {len(names)} names for count {count}, kind {dkind}, rate {rate}")
+        return Packet(KIND_NAMES, seq, t, names=names, rate_hz=rate, ids=np.array([dkind]))
+    if kind == KIND_END:
+        return Packet(KIND_END, seq, t)
+    if kind in _NVAL:
+        n = _NVAL[kind]
+        size = count * (2 + 4 * n)
+        if len(body) != size:
+            raise PacketError(f"kind {kind} with {count} sensors needs {size} payload bytes, got {len(body)}")
+        rec = np.frombuffer(body, dtype=[("id", "<u2"), ("v", "<f4", (n,))], count=count)
+        if not np.isfinite(t):
+            raise PacketError("non-finite timestamp")
+        return Packet(kind, seq, t, ids=rec["id"].astype(np.int64), values=rec["v"].astype(np.float64))
+    if kind == KIND_ANGLES:
+        if len(body) != 4 * count:
+            raise PacketError(f"angles packet: {len(body)} bytes for {count} values")
+        return Packet(kind, seq, t, values=np.frombuffer(body, "<f4", count).astype(np.float64))
+    raise PacketError(f"unknown packet kind {kind}")
+
+
+# ------------------------------------------------------------------------------------------------------
+# sources
+# ------------------------------------------------------------------------------------------------------
+def _table_kind(table, input_kind: str) -> int:
+    sensors = list(table.sensors.values())
+    raw = all(s.acc_m_s2 is not None and s.gyr_rad_s is not None for s in sensors)
+    quat = all(s.quat is not None for s in sensors)
+    if input_kind == "orientation" or (input_kind == "auto" and quat):
+        if not quat:
+            raise InputError("replay: --input orientation, but not every sensor has orientations",
+                             path=table.source.get("path"))
+        return KIND_QUAT
+    if not raw:
+        raise InputError("replay: the file has neither orientations for every sensor nor acc+gyr for every sensor",
+                         path=table.source.get("path"))
+    return KIND_RAW9 if all(s.mag is not None for s in sensors) else KIND_RAW6
+
+
+def table_packets(table, input_kind: str = "auto") -> tuple[float, list[bytes]]:
+    """(rate_hz, packets) of an :class:`~imukin.io.table.ImuTable`: the names packet, one packet per row and
+    the end packet. Rows where a sensor has missing values leave that sensor out (a dropout)."""
+    kind = _table_kind(table, input_kind)
+    names = list(table.names)
+    blocks = []
+    for s in table.sensors.values():
+        if kind == KIND_QUAT:
+            blocks.append(s.quat)
+        else:
+            parts = [s.gyr_rad_s, s.acc_m_s2] + ([s.mag] if kind == KIND_RAW9 else [])
+            blocks.append(np.hstack(parts))
+    V = np.stack(blocks, axis=1)   # (N, S, n)
+    ok = np.all(np.isfinite(V), axis=2)
+    ids = np.arange(len(names))
+    pk = [encode_names(names, table.rate_hz, kind)]
+    for k in range(V.shape[0]):
+        pk.append(encode_sample(kind, k, table.time_s[k], ids[ok[k]], V[k][ok[k]]))
+    pk.append(encode_end(V.shape[0]))
+    return table.rate_hz, pk
+
+
+def send_packets(packets, address: tuple[str, int], rate_hz: float, speed: float = 1.0, repeat_names: int = 3):
+    """Send packets over UDP, data at ``rate_hz * speed`` (speed <= 0: as fast as possible). The names packet
+    is sent ``repeat_names`` times (UDP may lose one)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(repeat_names):
+            sock.sendto(packets[0], address)
+        time.sleep(0.05)
+        dt = 1.0 / (rate_hz * speed) if speed > 0 else 0.0
+        t0 = time.perf_counter()
+        for k, p in enumerate(packets[1:]):
+            if dt:
+                wait = t0 + k * dt - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+            sock.sendto(p, address)
+    finally:
+        sock.close()
+
+
+class _ReplaySource:
+    """Packets of a file, paced in this process (``speed`` times real time; 0: as fast as possible)."""
+
+    def __init__(self, path, speed: float, input_kind: str, rate_hz=None):
+        from imukin.workflow import read_imu
+        table = read_imu(path, rate_hz)
+        self.rate_hz, self.packets = table_packets(table, input_kind)
+        self.speed = speed
+        self.k = 0
+        self.t0 = None
+
+    def recv(self, timeout_s: float):
+        if self.k >= len(self.packets):
+            return None
+        if self.t0 is None:
+            self.t0 = time.perf_counter()
+        if self.speed > 0 and self.k > 0:
+            wait = self.t0 + (self.k - 1) / (self.rate_hz * self.speed) - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+        p = self.packets[self.k]
+        self.k += 1
+        return p, time.perf_counter()
+
+    def close(self):
+        pass
+
+
+class _UdpSource:
+    def __init__(self, host: str, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise ConfigError(f"cannot listen on udp://{host}:{port}: {exc.strerror}",
+                              hint="choose another port, or stop the program using it") from None
+        self.address = self.sock.getsockname()
+
+    def recv(self, timeout_s: float):
+        self.sock.settimeout(timeout_s)
+        try:
+            buf = self.sock.recv(65536)
+        except socket.timeout:
+            return b""   # nothing within the timeout
+        return buf, time.perf_counter()
+
+    def close(self):
+        self.sock.close()
+
+
+class _LslSource:
+    """An LSL stream of float32 channels: S*n channels, sensor-major (``<name>_w,x,y,z`` or
+    ``<name>_gyr_x..`` labels in the stream description, see docs/live.md)."""
+
+    def __init__(self, name: str, timeout_s: float = 10.0):
+        import pylsl
+        found = pylsl.resolve_byprop("name", name, timeout=timeout_s)
+        if not found:
+            raise ConfigError(f"no LSL stream named {name!r} found within {timeout_s:g} s",
+                              hint="start the sender first, or check the name with an LSL browser")
+        info = found[0]
+        self.inlet = pylsl.StreamInlet(info, max_buflen=60)
+        full = self.inlet.info()
+        n_ch = full.channel_count()
+        labels = []
+        ch = full.desc().child("channels").child("channel")
+        for _ in range(n_ch):
+            labels.append(ch.child_value("label"))
+            ch = ch.next_sibling()
+        per = {"quat": 4, "raw6": 6, "raw9": 9}
+        kind_name = full.desc().child_value("imukin_kind") or "quat"
+        if kind_name not in per:
+            raise InputError(f"LSL stream {name!r}: imukin_kind {kind_name!r} is not one of quat, raw6, raw9")
+        n = per[kind_name]
+        if n_ch % n:
+            raise InputError(f"LSL stream {name!r}: {n_ch} channels is not a multiple of {n} ({kind_name})")
+        self.kind = {"quat": KIND_QUAT, "raw6": KIND_RAW6, "raw9": KIND_RAW9}[kind_name]
+        self.names = [lab.rsplit("_", 1)[0] if lab else f"sensor{i}" for i, lab in enumerate(labels[::n])]
+        if kind_name != "quat":
+            self.names = [lab.split("_gyr")[0] for lab in labels[::n]]
+        self.n = n
+        self.rate_hz = full.nominal_srate()
+        self.sent_names = False
+        self.seq = 0
+
+    def recv(self, timeout_s: float):
+        if not self.sent_names:
+            self.sent_names = True
+            return encode_names(self.names, self.rate_hz, self.kind), time.perf_counter()
+        sample, ts = self.inlet.pull_sample(timeout=timeout_s)
+        if sample is None:
+            return b""
+        arrival = time.perf_counter()
+        v = np.asarray(sample, float).reshape(-1, self.n)
+        ok = np.all(np.isfinite(v), axis=1)
+        p = encode_sample(self.kind, self.seq, ts, np.flatnonzero(ok), v[ok])
+        self.seq += 1
+        return p, arrival
+
+    def close(self):
+        self.inlet.close_stream()
+
+
+def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None):
+    """``udp://HOST:PORT``, ``lsl:NAME`` or ``replay:FILE[@RATE]`` (RATE: times real time, ``max``: unpaced)."""
+    if spec.startswith("udp://"):
+        host, _, port = spec[6:].rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT, e.g. udp://127.0.0.1:9000")
+        return _UdpSource(host, int(port))
+    if spec.startswith("lsl:"):
+        try:
+            import pylsl  # noqa: F401
+        except (ImportError, RuntimeError) as exc:
+            raise ConfigError(f"--source lsl: needs pylsl with its liblsl ({exc})",
+                              hint="pip install pylsl") from None
+        return _LslSource(spec[4:])
+    if spec.startswith("replay:"):
+        body = spec[7:]
+        speed = 1.0
+        path, at, r = body.rpartition("@")
+        if at and (r == "max" or _is_float(r)):
+            speed = 0.0 if r == "max" else float(r)
+            if r != "max" and not speed > 0:
+                raise ConfigError(f"--source {spec!r}: the replay rate must be > 0 (times real time) or 'max'")
+        else:
+            path = body
+        return _ReplaySource(path, speed, input_kind, rate_hz)
+    raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT, lsl:STREAM or replay:FILE[@RATE]")
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+# ------------------------------------------------------------------------------------------------------
+# sinks
+# ------------------------------------------------------------------------------------------------------
+class _MotSink:
+    def __init__(self, path: Path, overwrite: bool):
+        check_outputs([path], overwrite=overwrite)
+        self.path, self.overwrite = path, overwrite
+        self.rows: list[np.ndarray] = []
+        self.times: list[float] = []
+
+    def start(self, labels):
+        self.labels = labels
+
+    def emit(self, seq, t, row):
+        self.times.append(t)
+        self.rows.append(row)
+
+    def close(self):
+        vals = np.array(self.rows).reshape(len(self.rows), len(self.labels))
+        write_mot(MotionTable(np.array(self.times), list(self.labels), vals, in_degrees=True, name=self.path.stem),
+                  self.path, overwrite=self.overwrite, extra_header={"imukin_mode": "live"})
+
+
+class _UdpSink:
+    def __init__(self, host, port):
+        self.addr = (host, port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def start(self, labels):
+        body = struct.pack("<dB", 0.0, KIND_ANGLES) + "\n".join(labels).encode()
+        self.sock.sendto(HEADER.pack(MAGIC, VERSION, KIND_NAMES, len(labels), 0, 0.0) + body, self.addr)
+
+    def emit(self, seq, t, row):
+        self.sock.sendto(encode_angles(seq, t, row), self.addr)
+
+    def close(self):
+        self.sock.sendto(encode_end(0), self.addr)
+        self.sock.close()
+
+
+class _LslSink:
+    def __init__(self, name):
+        self.name = name
+
+    def start(self, labels):
+        import pylsl
+        info = pylsl.StreamInfo(self.name, "JointAngles", len(labels), pylsl.IRREGULAR_RATE, "float32",
+                                f"imukin-live-{self.name}")
+        chans = info.desc().append_child("channels")
+        for lab in labels:
+            chans.append_child("channel").append_child_value("label", lab)
+        self.outlet = pylsl.StreamOutlet(info)
+
+    def emit(self, seq, t, row):
+        self.outlet.push_sample(row.astype(np.float32).tolist())
+
+    def close(self):
+        del self.outlet
+
+
+def _sink(spec: str, overwrite: bool):
+    if spec.startswith("udp://"):
+        host, _, port = spec[6:].rpartition(":")
+        if not host or not port.isdigit():
+            raise ConfigError(f"--out {spec!r}: expected udp://HOST:PORT")
+        return _UdpSink(host, int(port))
+    if spec.startswith("lsl:"):
+        return _LslSink(spec[4:])
+    p = Path(spec)
+    if p.suffix.lower() != ".mot":
+        raise ConfigError(f"--out {spec!r}: expected udp://HOST:PORT, lsl:NAME or FILE.mot")
+    return _MotSink(p, overwrite)
+
+
+# ------------------------------------------------------------------------------------------------------
+# the loop
+# ------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LiveSettings:
+    """fusion_method: an online method of :func:`imukin.fusion.stream` (raw input); idle_s: stop after this
+    long without a packet once data has arrived (UDP/LSL); duration_s: stop after this long (None: until the end
+    packet, the idle timeout or Ctrl-C); predict_threads: torch threads of the predictor."""
+
+    fusion_method: str = "vqf"
+    idle_s: float = 2.0
+    duration_s: float | None = None
+    predict_threads: int = 1
+
+
+@dataclass
+class LiveStats:
+    """Counts and latencies of a live run; ``latency_s`` (F,) per output frame, arrival to the last sink."""
+
+    frames: int = 0
+    packets: int = 0
+    malformed: int = 0
+    missing: int = 0
+    late: int = 0
+    unannounced: int = 0
+    unsolved: int = 0
+    dropouts: dict = field(default_factory=dict)
+    latency_s: list = field(default_factory=list)
+    wall_s: float = 0.0
+    stream_s: float = 0.0
+
+    def percentile_ms(self, p: float) -> float:
+        return float(np.percentile(self.latency_s, p) * 1e3) if self.latency_s else float("nan")
+
+    def lines(self) -> list[str]:
+        drops = ", ".join(f"{k} {v}" for k, v in self.dropouts.items() if v) or "none"
+        return [f"{self.frames} frames from {self.packets} packets in {self.wall_s:.2f} s "
+                f"(stream {self.stream_s:.2f} s)",
+                f"latency arrival -> output: p50 {self.percentile_ms(50):.3f} ms, p99 {self.percentile_ms(99):.3f} ms, "
+                f"max {self.percentile_ms(100):.3f} ms",
+                f"missing packets {self.missing}, late/duplicate {self.late}, malformed {self.malformed}, "
+                f"before the names packet {self.unannounced}, frames not solvable {self.unsolved}",
+                f"sensor dropouts (samples): {drops}"]
+
+
+def _data_rotations(model_path, model, sensors) -> tuple[np.ndarray, list[str]]:
+    """Per-sensor quaternions (S, 4) of the data rotation ``imukin ik`` applies (the calibration record)."""
+    rec = read_calibration_record(model_path)
+    if rec is None:
+        return (np.tile([1.0, 0, 0, 0], (len(sensors), 1)),
+                ["warning: model has no imukin calibration record: data used as is (no data rotation)"])
+    R = np.asarray(rec["R_world_to_ground"], float)
+    sh = rec.get("sensor_heading_rad") or {}
+    Rs = [R @ world_vertical_rotation(rec["sensor_to_opensim_rad"], sh.get(s, 0.0)) if sh else R for s in sensors]
+    return matrix_to_quat(np.stack(Rs)), [f"data rotation from the calibration record (heading "
+                                          f"{np.degrees(rec['heading_rad']):+.2f} deg)"]
+
+
+class LiveRunner:
+    """The per-sample pipeline for one calibrated model: ``start(names, rate_hz, kind)`` then ``sample(packet)``
+    returns the output row (coordinates [deg for rotational], then predicted angles [deg]) or None."""
+
+    def __init__(self, model_path, settings: LiveSettings = LiveSettings(), predictor_dir=None):
+        from imukin.ik import OrientationIK
+        self.model_path = Path(model_path)
+        self.model = load_osim(model_path)
+        self.settings = settings
+        self.predictor_dir = predictor_dir
+        self.OrientationIK = OrientationIK
+        self.stats = LiveStats()
+        self.started = False
+        self.lines: list[str] = []
+
+    def start(self, names: list[str], rate_hz: float, kind: int):
+        from imukin import fusion
+        model = self.model
+        unknown = [s for s in names if not model.has_frame(s)]
+        if unknown:
+            frames = [n.name for n in model.nodes if n.name.endswith("_imu")]
+            desc = ", ".join(f"{s} (closest: {c})" if (c := closest(s, frames)) else s for s in unknown)
+            raise ModelError(f"stream sensor(s) with no frame in the model: {desc}; the model's IMU frames: "
+                             f"{', '.join(frames) or 'none'}", path=self.model_path,
+                             hint="calibrate this model with data from these sensors, or rename the stream's sensors")
+        self.names = list(names)
+        self.sensors = sorted(names, key=model.frame_index)       # model order, as imukin ik
+        self.col = np.array([names.index(s) for s in self.sensors])
+        self.rate_hz, self.kind = float(rate_hz), kind
+        self.q_data, self.lines = _data_rotations(self.model_path, model, self.sensors)
+        self.ik = self.OrientationIK(model, self.sensors)
+        self.sik = self.ik.streaming()
+        self.filters = None
+        if kind != KIND_QUAT:
+            self.filters = [fusion.stream(self.settings.fusion_method, rate_hz) for _ in names]
+            self.last_raw = [None] * len(names)
+        self.stats.dropouts = {s: 0 for s in names}
+        self.labels = list(model.coordinate_names)
+        self.pred = None
+        if self.predictor_dir is not None:
+            from imukin.predict.streaming import StreamingPredictor   # lazy: torch
+            self.pred = StreamingPredictor(self.predictor_dir, input_rate_hz=rate_hz,
+                                           threads=self.settings.predict_threads)
+            missing = [j for j in self.pred.input_joints if j not in self.labels]
+            if self.pred.model_type == "lstm-raw":
+                missing = [s for s in self.pred.sensors if s not in self.names]
+            if missing:
+                raise ModelError(f"the predictor needs {', '.join(missing)}, which this model/stream lacks",
+                                 path=self.predictor_dir)
+            self.labels += [f"{j}_pred_{h:g}ms" for h in self.pred.horizons_ms for j in self.pred.joints]
+        self.expected = None
+        self.started = True
+        self.lines.append(f"{len(names)} sensors at {rate_hz:g} Hz, "
+                          f"{'orientations' if kind == KIND_QUAT else 'raw -> ' + self.settings.fusion_method}")
+        return self.labels
+
+    def _solve(self, quats):
+        """quats (S,4) in the data frame, NaN rows for absent sensors -> q (n_coord,) or NaN."""
+        valid = np.all(np.isfinite(quats), axis=1)
+        if not self.ik.solvable(valid[None])[0]:
+            self.stats.unsolved += 1
+            self.sik.q = self.ik.q_start.copy()  # after a gap from the start pose, as the batch solve
+            return np.full(self.model.compiled().n_coord, np.nan)
+        qg = np.where(valid[:, None], quat_mul(self.q_data, np.where(valid[:, None], quats, [1.0, 0, 0, 0])), np.nan)
+        return self.sik.update(qg)
+
+    def sample(self, p: Packet):
+        st = self.stats
+        if p.kind != self.kind:
+            st.malformed += 1
+            return None
+        if self.expected is not None:
+            if p.seq < self.expected:
+                st.late += 1
+                return None
+            gap = p.seq - self.expected
+            if gap:
+                st.missing += gap
+                if self.filters is not None:   # keep the filters in time: hold the last sample through the gap
+                    for i, f in enumerate(self.filters):
+                        if self.last_raw[i] is not None:
+                            for _ in range(min(gap, int(self.rate_hz * 5))):
+                                f.update(*self.last_raw[i])
+        self.expected = p.seq + 1
+        S = len(self.names)
+        if np.any((p.ids < 0) | (p.ids >= S)) or len(set(p.ids.tolist())) != len(p.ids):
+            st.malformed += 1
+            return None
+        vals = np.full((S, p.values.shape[1]), np.nan)
+        vals[p.ids] = p.values
+        present = np.all(np.isfinite(vals), axis=1)
+        quats = np.full((S, 4), np.nan)
+        for i in range(S):
+            if not present[i]:
+                st.dropouts[self.names[i]] += 1
+                if self.filters is not None and self.last_raw[i] is not None:
+                    self.filters[i].update(*self.last_raw[i])
+                continue
+            v = vals[i]
+            if self.filters is None:
+                n = np.linalg.norm(v)
+                if not 0.5 < n < 1.5:   # not a unit quaternion: a corrupt block, treated as a dropout
+                    st.dropouts[self.names[i]] += 1
+                    continue
+                quats[i] = v / n
+            else:
+                raw = (v[0:3], v[3:6], v[6:9] if v.size == 9 else None)
+                self.last_raw[i] = raw
+                quats[i] = self.filters[i].update(*raw)
+        q = self._solve(quats[self.col])
+        row = q.copy()
+        row[self.ik.rotational] = np.degrees(row[self.ik.rotational])
+        if self.pred is not None:
+            if self.pred.model_type == "lstm-raw":
+                x = quats[[self.names.index(s) for s in self.pred.sensors]]
+            else:
+                x = row[[self.labels.index(j) for j in self.pred.input_joints]]
+            y = self.pred.step(x).reshape(-1) if np.all(np.isfinite(x)) else \
+                np.full(len(self.pred.horizons_ms) * len(self.pred.joints), np.nan)
+            row = np.concatenate([row, y])
+        return row
+
+
+def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSettings = LiveSettings(),
+             overwrite: bool = False, input_kind: str = "auto", rate_hz=None, on_ready=None) -> tuple[LiveStats, list[str]]:
+    """``imukin live``: run until the end packet, the idle timeout, ``settings.duration_s`` or Ctrl-C.
+
+    out: sink specs (``udp://HOST:PORT``, ``lsl:NAME``, ``FILE.mot``); a .mot is written atomically at the end
+    (also after Ctrl-C). on_ready(address): called once the source listens (UDP: the bound address)."""
+    sinks = [_sink(s, overwrite) for s in out]
+    runner = LiveRunner(model_path, settings, predict)
+    # load the compiled IK kernels before the first packet (they are cached on disk after install)
+    src = parse_source(source, input_kind=input_kind, rate_hz=rate_hz)
+    stats = runner.stats
+    if on_ready is not None:
+        on_ready(getattr(src, "address", None))
+    t_start = time.perf_counter()
+    t_last = None
+    t_first_data = None
+    seq = 0
+    try:
+        while True:
+            now = time.perf_counter()
+            if settings.duration_s is not None and now - t_start > settings.duration_s:
+                break
+            if t_last is not None and now - t_last > settings.idle_s:
+                break
+            got = src.recv(0.1)
+            if got is None:
+                break
+            if got == b"":
+                continue
+            buf, arrival = got
+            t_last = arrival
+            stats.packets += 1
+            try:
+                p = decode(buf)
+            except PacketError:
+                stats.malformed += 1
+                continue
+            if p.kind == KIND_END:
+                if runner.started:
+                    break
+                continue
+            if p.kind == KIND_NAMES:
+                if not runner.started:
+                    labels = runner.start(p.names, p.rate_hz, int(p.ids[0]))
+                    _warm_up(runner)
+                    for s in sinks:
+                        s.start(labels)
+                    t_last = time.perf_counter()   # the warm-up is not idle time
+                elif p.names != runner.names:
+                    stats.malformed += 1   # a different announcement mid-stream: ignored, counted
+                continue
+            if not runner.started:
+                stats.unannounced += 1
+                continue
+            try:
+                row = runner.sample(p)
+            except (ValueError, FloatingPointError, InputError):
+                stats.malformed += 1
+                continue
+            if row is None:
+                continue
+            if t_first_data is None:
+                t_first_data = p.time_s
+            for s in sinks:
+                s.emit(seq, p.time_s, row)
+            seq += 1
+            stats.frames += 1
+            stats.stream_s = p.time_s - t_first_data
+            stats.latency_s.append(time.perf_counter() - arrival)
+    finally:
+        src.close()
+        stats.wall_s = time.perf_counter() - t_start
+        if runner.started:
+            for s in sinks:
+                s.close()
+    if not runner.started:
+        raise InputError(f"no stream announcement (names packet) arrived from {source} "
+                         f"({stats.packets} packets, {stats.unannounced} data packets before any names packet)",
+                         hint="start the sender, check the port, and send the names packet first (docs/live.md)")
+    return stats, runner.lines + stats.lines()
+
+
+def _warm_up(runner: LiveRunner):
+    """One throw-away solve so the compiled kernels are loaded before the first real frame."""
+    sik = runner.ik.streaming()
+    sik.update(np.tile([1.0, 0, 0, 0], (len(runner.sensors), 1)))

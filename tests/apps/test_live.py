@@ -1,0 +1,171 @@
+"""``imukin live`` driven over loopback UDP with a replayed simulated trial, compared frame by frame with the
+batch pipeline (fuse_table -> native_ik) on the same data; bad packets, dropouts and mismatches."""
+
+from __future__ import annotations
+
+import socket
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from imukin.apps import live
+from imukin.errors import ConfigError, InputError, ModelError
+from imukin.io import ImuTable, SensorData, read_csv, read_mot, read_sto, write_csv, write_sto
+from imukin.io.files import atomic_write_text
+from imukin.simulate import GaitParams, SimulationSettings, lower_limb_osim, simulate_imu, trial
+from imukin.workflow import fuse_table, native_calibrate, native_ik
+
+RATE = 100.0
+# the IK stops at a step of 1e-8 rad (IKSettings.tolerance_rad), 5.7e-7 deg: live and batch agree to that
+TOL_DEG = 1e-6
+
+
+def _f32(a):
+    return None if a is None else np.asarray(a, np.float32).astype(np.float64)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A short simulated trial (1.5 s still, 1.5 s walking, 8 IMUs), its raw signals as an imukin CSV and
+    its VQF orientations as a .sto (both rounded to float32, what the packets carry), and a calibrated model."""
+    d = tmp_path_factory.mktemp("live")
+    atomic_write_text(d / "true.osim", lower_limb_osim(1.75, 75.0, imus=True))
+    atomic_write_text(d / "model.osim", lower_limb_osim(1.75, 75.0, imus=False))
+    motion = trial(static_s=1.5, walk_s=1.5, rate_hz=RATE, params=GaitParams(seed=3))
+    sim = simulate_imu(d / "true.osim", motion, settings=SimulationSettings(noise="mems-industrial", seed=3,
+                                                                           mounting_rotation_sd_deg=0.0))
+    m = sim.measured
+    raw = ImuTable(m.time_s, m.rate_hz, {n: SensorData(quat=None, acc_m_s2=_f32(s.acc_m_s2), gyr_rad_s=_f32(s.gyr_rad_s),
+                                                        mag=_f32(s.mag), mag_unit=s.mag_unit)
+                                         for n, s in m.sensors.items()}, {})
+    write_csv(raw, d / "raw.csv")
+    fused, _ = fuse_table(read_csv(d / "raw.csv"), "vqf")
+    q32 = ImuTable(fused.time_s, fused.rate_hz, {n: SensorData(quat=_f32(s.quat)) for n, s in fused.sensors.items()},
+                   {})
+    write_sto(q32, d / "orient.sto")
+    native_calibrate(d / "model.osim", d / "orient.sto", d / "cal.osim", base_imu="pelvis_imu", base_heading="z",
+                     sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.2), refine=False)
+    native_ik(d / "cal.osim", d / "orient.sto", d / "batch_orient.mot")
+    # the batch pipeline on the raw data: fuse_table (VQF batch) -> .sto -> native_ik
+    write_sto(fused, d / "fused.sto")
+    native_ik(d / "cal.osim", d / "fused.sto", d / "batch_raw.mot")
+    return d
+
+
+def _udp_run(d, packets, out, **kw):
+    """live.run_live on a free loopback port while a thread sends ``packets`` at 1x real time."""
+    ready = threading.Event()
+    addr = {}
+
+    def on_ready(a):
+        addr["a"] = a
+        ready.set()
+
+    res = {}
+
+    def target():
+        try:
+            res["r"] = live.run_live("udp://127.0.0.1:0", d / "cal.osim", out=out, on_ready=on_ready,
+                                     settings=live.LiveSettings(idle_s=5.0), **kw)
+        except Exception as exc:   # handed to the test
+            res["e"] = exc
+            ready.set()
+
+    th = threading.Thread(target=target)
+    th.start()
+    assert ready.wait(60)
+    if "e" not in res:
+        live.send_packets(packets, addr["a"], RATE)
+    th.join(120)
+    if "e" in res:
+        raise res["e"]
+    return res["r"]
+
+
+def _compare(a, b, tol_deg):
+    assert a.labels == b.labels
+    assert a.values.shape == b.values.shape
+    np.testing.assert_array_equal(a.time_s, b.time_s)
+    np.testing.assert_allclose(a.values, b.values, atol=tol_deg, rtol=0)
+
+
+def test_udp_orientations_match_batch_frame_by_frame(data, tmp_path):
+    _, packets = live.table_packets(read_sto(data / "orient.sto"))
+    stats, lines = _udp_run(data, packets, [str(tmp_path / "live.mot")])
+    assert stats.frames == len(packets) - 2 and stats.missing == 0 and stats.malformed == 0
+    # same float32 quaternions, same kernel, same warm start: equal to the solver's tolerance
+    _compare(read_mot(tmp_path / "live.mot"), read_mot(data / "batch_orient.mot"), TOL_DEG)
+    assert any("p99" in s for s in lines)
+
+
+def test_udp_raw_fused_online_matches_batch(data, tmp_path):
+    """raw acc/gyr/mag packets fused online by VQF equal the batch VQF -> IK of the same samples."""
+    _, packets = live.table_packets(read_csv(data / "raw.csv"))
+    assert live.decode(packets[1]).kind == live.KIND_RAW9
+    stats, _ = _udp_run(data, packets, [str(tmp_path / "live.mot")])
+    assert stats.frames == len(packets) - 2
+    # same float32 samples, VQF sample by sample vs VQF batch, then the same IK
+    _compare(read_mot(tmp_path / "live.mot"), read_mot(data / "batch_raw.mot"), TOL_DEG)
+
+
+def test_replay_matches_batch_and_reports_latency(data, tmp_path):
+    stats, lines = live.run_live(f"replay:{data / 'orient.sto'}@max", data / "cal.osim", out=[str(tmp_path / "r.mot")])
+    _compare(read_mot(tmp_path / "r.mot"), read_mot(data / "batch_orient.mot"), TOL_DEG)
+    assert len(stats.latency_s) == stats.frames and stats.percentile_ms(99) > 0
+
+
+def test_missing_late_malformed_and_dropouts_are_counted(data, tmp_path):
+    _, packets = live.table_packets(read_sto(data / "orient.sto"))
+    names = list(read_sto(data / "orient.sto").names)
+    bad = list(packets)
+    del bad[50:53]                       # 3 packets lost (samples 49-51; bad[0] is the names packet)
+    bad.insert(80, bad[70])              # a late duplicate
+    bad.insert(90, b"IMKL\x01garbage")   # truncated
+    bad.insert(91, b"XXXX" + bad[91][4:])  # bad magic
+    p = live.decode(bad[120])             # one sensor dropped in one sample
+    bad[120] = live.encode_sample(p.kind, p.seq, p.time_s, p.ids[1:], p.values[1:])
+    stats, _ = _udp_run(data, bad, [str(tmp_path / "bad.mot")])
+    assert (stats.missing, stats.late, stats.malformed) == (3, 1, 2)
+    assert stats.dropouts[names[0]] == 1 and sum(stats.dropouts.values()) == 1
+    a, b = read_mot(tmp_path / "bad.mot"), read_mot(data / "batch_orient.mot")
+    np.testing.assert_array_equal(a.time_s, np.delete(b.time_s, [49, 50, 51]))
+    # frames before the first gap are the batch's
+    np.testing.assert_allclose(a.values[:49], b.values[:49], atol=TOL_DEG, rtol=0)
+    # the sample without the pelvis IMU cannot observe every coordinate: NaN, as the batch solve makes it
+    bad_rows = ~np.all(np.isfinite(a.values), axis=1)
+    assert bad_rows.sum() == 1 and stats.unsolved == 1
+
+
+def test_sensor_mismatch_is_one_error_naming_the_sensors(data, tmp_path):
+    t = read_sto(data / "orient.sto")
+    sensors = dict(t.sensors)
+    sensors["femurr_imu"] = sensors.pop("femur_r_imu")
+    write_sto(ImuTable(t.time_s, t.rate_hz, sensors, {}), tmp_path / "renamed.sto")
+    with pytest.raises(ModelError, match=r"femurr_imu \(closest: femur_r_imu\)"):
+        live.run_live(f"replay:{tmp_path / 'renamed.sto'}@max", data / "cal.osim", out=[])
+
+
+def test_bad_specs():
+    with pytest.raises(ConfigError, match="udp://HOST:PORT"):
+        live.parse_source("udp://nowhere")
+    with pytest.raises(ConfigError, match="replay:FILE"):
+        live.parse_source("tcp://x:1")
+    with pytest.raises(ConfigError, match="rate must be > 0"):
+        live.parse_source("replay:x.sto@0")
+
+
+def test_decode_rejects_wrong_version_and_sizes():
+    good = live.encode_sample(live.KIND_QUAT, 5, 0.05, [0, 1], np.tile([1.0, 0, 0, 0], (2, 1)))
+    p = live.decode(good)
+    assert (p.seq, p.ids.tolist()) == (5, [0, 1]) and np.allclose(p.values[:, 0], 1)
+    with pytest.raises(live.PacketError, match="version 2"):
+        live.decode(good[:4] + b"\x02" + good[5:])
+    with pytest.raises(live.PacketError, match="payload bytes"):
+        live.decode(good[:-1])
+
+
+def test_nothing_arrives_is_a_clear_error(data):
+    with pytest.raises(InputError, match="no stream announcement"):
+        live.run_live("udp://127.0.0.1:0", data / "cal.osim", out=[], settings=live.LiveSettings(duration_s=0.3))
