@@ -517,10 +517,13 @@ class LiveRunner:
     def _solve(self, quats):
         """quats (S,4) in the data frame, NaN rows for absent sensors -> q (n_coord,) or NaN."""
         valid = np.all(np.isfinite(quats), axis=1)
-        if not self.ik.solvable(valid[None])[0]:
+        # every sensor present is the whole set: solvable by definition (skips the per-frame pattern check)
+        if not valid.all() and not self.ik.solvable(valid[None])[0]:
             self.stats.unsolved += 1
             self.sik.q = self.ik.q_start.copy()  # after a gap from the start pose, as the batch solve
             return np.full(self.model.compiled().n_coord, np.nan)
+        if valid.all():
+            return self.sik.update(quat_mul(self.q_data, quats))
         qg = np.where(valid[:, None], quat_mul(self.q_data, np.where(valid[:, None], quats, [1.0, 0, 0, 0])), np.nan)
         return self.sik.update(qg)
 

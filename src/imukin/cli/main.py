@@ -516,6 +516,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from imukin.cli.markers import add_parser as add_markers_parser
     add_markers_parser(sub, _OVERWRITE, _JSON)
+    from imukin.cli.live import add_parser as add_live_parser
+    add_live_parser(sub, _OVERWRITE, _JSON)
 
     pr = sub.add_parser("predict", help="motion-intention prediction (thesis ch. 4): train, evaluate, protocols")
     prs = pr.add_subparsers(dest="predict_cmd", required=True)

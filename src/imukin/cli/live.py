@@ -1,0 +1,60 @@
+"""``imukin live``: the command-line side of :mod:`imukin.apps.live` (docs/live.md).
+
+:func:`add_parser` registers the command on the main parser; :func:`run` runs it and returns the summary lines
+(or the JSON with ``--json``).
+"""
+
+from __future__ import annotations
+
+import json
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub, overwrite_help: str, json_help: str) -> None:
+    c = sub.add_parser("live", help="real time: streamed IMU samples -> fusion -> IK (-> prediction) -> joint "
+                                    "angles per frame (UDP, LSL or a .mot)")
+    c.add_argument("--source", required=True, metavar="SRC",
+                   help="udp://HOST:PORT (imukin's packet format, docs/live.md), lsl:STREAM (Lab Streaming Layer) "
+                        "or replay:FILE[@RATE] (any IMU file imukin reads, at RATE times real time; @max: unpaced)")
+    c.add_argument("--model", required=True, metavar="CAL.osim",
+                   help="model calibrated by imukin calibrate (its <body>_imu frames and data rotation)")
+    c.add_argument("--predict", metavar="MODEL_DIR", help="a predictor saved by imukin predict train: predicted "
+                                                          "angles are appended to every frame")
+    c.add_argument("--out", action="append", default=[], metavar="DEST",
+                   help="udp://HOST:PORT, lsl:NAME or FILE.mot (written atomically at the end); repeatable "
+                        "(default: none, the summary only)")
+    c.add_argument("--input", default="auto", choices=["auto", "raw", "orientation"],
+                   help="replay: send the file's orientations, or its raw acc/gyr(/mag) to fuse online "
+                        "(auto: orientations when every sensor has them; default: %(default)s)")
+    c.add_argument("--fusion", default="vqf", metavar="METHOD",
+                   help="online fusion method for raw input (imukin fuse --method; default: %(default)s)")
+    c.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at the end packet, "
+                                                                  "after --idle-s without data, or Ctrl-C)")
+    c.add_argument("--idle-s", type=float, default=2.0, metavar="S",
+                   help="stop when no packet arrived for S seconds once data flowed (default: %(default)s)")
+    c.add_argument("--json", action="store_true", help=json_help)
+    c.add_argument("--overwrite", action="store_true", help=overwrite_help)
+    c.set_defaults(func=run)
+
+
+def run(a) -> list[str]:
+    import sys
+    from imukin.apps.live import LiveSettings, run_live
+    from imukin.errors import ConfigError
+    if a.duration is not None and not a.duration > 0:
+        raise ConfigError(f"--duration {a.duration:g}: must be > 0 seconds")
+    if not a.idle_s > 0:
+        raise ConfigError(f"--idle-s {a.idle_s:g}: must be > 0 seconds")
+    settings = LiveSettings(fusion_method=a.fusion, idle_s=a.idle_s, duration_s=a.duration)
+    stats, lines = run_live(a.source, a.model, out=a.out, predict=a.predict, settings=settings,
+                            overwrite=a.overwrite, input_kind=a.input)
+    if a.json:
+        for line in lines:
+            print(line, file=sys.stderr)
+        return [json.dumps({"frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
+                            "late": stats.late, "malformed": stats.malformed, "unannounced": stats.unannounced,
+                            "unsolved": stats.unsolved, "dropouts": stats.dropouts,
+                            "latency_p50_ms": stats.percentile_ms(50), "latency_p99_ms": stats.percentile_ms(99),
+                            "wall_s": stats.wall_s, "stream_s": stats.stream_s, "outputs": list(a.out)})]
+    return lines
