@@ -169,3 +169,34 @@ def test_decode_rejects_wrong_version_and_sizes():
 def test_nothing_arrives_is_a_clear_error(data):
     with pytest.raises(InputError, match="no stream announcement"):
         live.run_live("udp://127.0.0.1:0", data / "cal.osim", out=[], settings=live.LiveSettings(duration_s=0.3))
+
+
+def test_lsl_stream_matches_batch(data, tmp_path):
+    """An LSL outlet of the orientations (as a lab's sender would make it), read by lsl:NAME."""
+    from tests.conftest import require
+    pylsl = require("pylsl")
+    table = read_sto(data / "orient.sto")
+    rate, packets = live.table_packets(table)
+    outlet = pylsl.StreamOutlet(live.lsl_stream_info("imukin-test-live", table.names, rate, live.KIND_QUAT))
+    res = {}
+
+    def target():
+        try:
+            res["r"] = live.run_live("lsl:imukin-test-live", data / "cal.osim", out=[str(tmp_path / "lsl.mot")],
+                                     settings=live.LiveSettings(idle_s=2.0))
+        except Exception as exc:
+            res["e"] = exc
+
+    th = threading.Thread(target=target)
+    th.start()
+    assert outlet.wait_for_consumers(30)
+    live.send_lsl(outlet, packets, rate)
+    th.join(120)
+    if "e" in res:
+        raise res["e"]
+    stats, _ = res["r"]
+    a, b = read_mot(tmp_path / "lsl.mot"), read_mot(data / "batch_orient.mot")
+    assert stats.frames == b.values.shape[0]
+    # LSL timestamps are float64 seconds: the file's times back to 1e-9 s
+    np.testing.assert_allclose(a.time_s, b.time_s, atol=1e-9, rtol=0)
+    np.testing.assert_allclose(a.values, b.values, atol=TOL_DEG, rtol=0)

@@ -32,7 +32,7 @@ from imukin.calibration.placer import world_vertical_rotation
 
 __all__ = ["MAGIC", "VERSION", "KIND_NAMES", "KIND_QUAT", "KIND_RAW6", "KIND_RAW9", "KIND_ANGLES", "KIND_END",
            "HEADER", "Packet", "PacketError", "encode_names", "encode_sample", "encode_end", "decode",
-           "table_packets", "send_packets", "LiveSettings", "LiveStats", "LiveRunner", "run_live", "parse_source"]
+           "table_packets", "send_packets", "lsl_stream_info", "send_lsl", "LiveSettings", "LiveStats", "LiveRunner", "run_live", "parse_source"]
 
 MAGIC = b"IMKL"
 VERSION = 1
@@ -237,9 +237,52 @@ class _UdpSource:
         self.sock.close()
 
 
+_LSL_KINDS = {"quat": KIND_QUAT, "raw6": KIND_RAW6, "raw9": KIND_RAW9}
+_LSL_CHANNELS = {KIND_QUAT: ("qw", "qx", "qy", "qz"), KIND_RAW6: ("gx", "gy", "gz", "ax", "ay", "az"),
+                 KIND_RAW9: ("gx", "gy", "gz", "ax", "ay", "az", "mx", "my", "mz")}
+
+
+def lsl_stream_info(name: str, sensors, rate_hz: float, kind: int):
+    """The pylsl.StreamInfo imukin live reads: float32, S*n channels sensor-major labelled ``<sensor>_<ch>``
+    (ch: qw qx qy qz | gx gy gz ax ay az [mx my mz]) and ``<imukin_kind>`` quat|raw6|raw9 in the description."""
+    import pylsl
+    ch = _LSL_CHANNELS[kind]
+    info = pylsl.StreamInfo(name, "IMU", len(sensors) * len(ch), float(rate_hz), "float32", f"imukin-{name}")
+    info.desc().append_child_value("imukin_kind", {v: k for k, v in _LSL_KINDS.items()}[kind])
+    chans = info.desc().append_child("channels")
+    for s in sensors:
+        for c in ch:
+            chans.append_child("channel").append_child_value("label", f"{s}_{c}")
+    return info
+
+
+def send_lsl(outlet, packets, rate_hz: float, speed: float = 1.0):
+    """Push the data packets of :func:`table_packets` to a pylsl outlet (made with :func:`lsl_stream_info`) at
+    ``rate_hz * speed``; a sensor absent from a packet is sent as NaN (a dropout). Timestamps: LSL's clock at
+    the start plus the sample's time (a timestamp of 0 would mean "now" to LSL)."""
+    import pylsl
+    names = decode(packets[0])
+    c0 = pylsl.local_clock()
+    dt = 1.0 / (rate_hz * speed) if speed > 0 else 0.0
+    t0 = time.perf_counter()
+    k = 0
+    for buf in packets[1:]:
+        p = decode(buf)
+        if p.kind == KIND_END:
+            break
+        row = np.full((len(names.names), p.values.shape[1]), np.nan)
+        row[p.ids] = p.values
+        if dt:
+            wait = t0 + k * dt - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+        outlet.push_sample(row.reshape(-1).tolist(), c0 + p.time_s)
+        k += 1
+
+
 class _LslSource:
-    """An LSL stream of float32 channels: S*n channels, sensor-major (``<name>_w,x,y,z`` or
-    ``<name>_gyr_x..`` labels in the stream description, see docs/live.md)."""
+    """An LSL stream as :func:`lsl_stream_info` describes it (docs/live.md). Times are the stream's timestamps
+    relative to the first sample; LSL is lossless, so only dropouts (NaN channels) can occur."""
 
     def __init__(self, name: str, timeout_s: float = 10.0):
         import pylsl
@@ -247,30 +290,31 @@ class _LslSource:
         if not found:
             raise ConfigError(f"no LSL stream named {name!r} found within {timeout_s:g} s",
                               hint="start the sender first, or check the name with an LSL browser")
-        info = found[0]
-        self.inlet = pylsl.StreamInlet(info, max_buflen=60)
-        full = self.inlet.info()
+        self.inlet = pylsl.StreamInlet(found[0], max_buflen=60)
+        full = self.inlet.info(timeout=timeout_s)
         n_ch = full.channel_count()
         labels = []
         ch = full.desc().child("channels").child("channel")
         for _ in range(n_ch):
             labels.append(ch.child_value("label"))
             ch = ch.next_sibling()
-        per = {"quat": 4, "raw6": 6, "raw9": 9}
-        kind_name = full.desc().child_value("imukin_kind") or "quat"
-        if kind_name not in per:
-            raise InputError(f"LSL stream {name!r}: imukin_kind {kind_name!r} is not one of quat, raw6, raw9")
-        n = per[kind_name]
-        if n_ch % n:
-            raise InputError(f"LSL stream {name!r}: {n_ch} channels is not a multiple of {n} ({kind_name})")
-        self.kind = {"quat": KIND_QUAT, "raw6": KIND_RAW6, "raw9": KIND_RAW9}[kind_name]
-        self.names = [lab.rsplit("_", 1)[0] if lab else f"sensor{i}" for i, lab in enumerate(labels[::n])]
-        if kind_name != "quat":
-            self.names = [lab.split("_gyr")[0] for lab in labels[::n]]
+        kind_name = full.desc().child_value("imukin_kind")
+        if kind_name not in _LSL_KINDS:
+            raise InputError(f"LSL stream {name!r}: imukin_kind {kind_name!r} is not one of quat, raw6, raw9",
+                             hint="describe the stream as imukin.apps.live.lsl_stream_info does (docs/live.md)")
+        self.kind = _LSL_KINDS[kind_name]
+        n = len(_LSL_CHANNELS[self.kind])
+        if n_ch % n or len(labels) != n_ch or not all("_" in lab for lab in labels):
+            raise InputError(f"LSL stream {name!r}: {n_ch} channels labelled {labels[:3]}... do not make "
+                             f"<sensor>_<channel> groups of {n} ({kind_name})")
+        self.names = [lab.rsplit("_", 1)[0] for lab in labels[::n]]
         self.n = n
         self.rate_hz = full.nominal_srate()
+        if not self.rate_hz > 0:
+            raise InputError(f"LSL stream {name!r} has no nominal rate (irregular); imukin live needs one")
         self.sent_names = False
         self.seq = 0
+        self.t0 = None
 
     def recv(self, timeout_s: float):
         if not self.sent_names:
@@ -280,9 +324,11 @@ class _LslSource:
         if sample is None:
             return b""
         arrival = time.perf_counter()
+        if self.t0 is None:
+            self.t0 = ts
         v = np.asarray(sample, float).reshape(-1, self.n)
         ok = np.all(np.isfinite(v), axis=1)
-        p = encode_sample(self.kind, self.seq, ts, np.flatnonzero(ok), v[ok])
+        p = encode_sample(self.kind, self.seq, ts - self.t0, np.flatnonzero(ok), v[ok])
         self.seq += 1
         return p, arrival
 
