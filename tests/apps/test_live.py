@@ -200,3 +200,24 @@ def test_lsl_stream_matches_batch(data, tmp_path):
     # LSL timestamps are float64 seconds: the file's times back to 1e-9 s
     np.testing.assert_allclose(a.time_s, b.time_s, atol=1e-9, rtol=0)
     np.testing.assert_allclose(a.values, b.values, atol=TOL_DEG, rtol=0)
+
+
+def test_predicted_angles_match_the_batch_predictor(data, tmp_path):
+    """--predict: the predicted columns equal Predictor.predict (batch) over the batch IK angles."""
+    from tests.conftest import require
+    require("torch")
+    from imukin.predict.train import TrainConfig, train
+    from imukin.predict.trial import Trial
+    b = read_mot(data / "batch_orient.mot")
+    joints = ["hip_flexion_r", "knee_angle_r"]
+    ang = np.column_stack([b.column(j) for j in joints])
+    tr = Trial(b.time_s, RATE, joints, ang, None, name="t")
+    r = train([tr], TrainConfig(model="lstm-msk", joints=tuple(joints), horizons_ms=(50,), hidden=8, max_epochs=1))
+    pdir = r.predictor.save(tmp_path / "pred")
+    stats, _ = live.run_live(f"replay:{data / 'orient.sto'}@max", data / "cal.osim", out=[str(tmp_path / "p.mot")],
+                             predict=pdir)
+    a = read_mot(tmp_path / "p.mot")
+    want = r.predictor.predict(tr)[:, 0, :]     # (N, J) at 50 ms
+    got = np.column_stack([a.column(f"{j}_pred_50ms") for j in joints])
+    # float32 network; inputs agree to TOL_DEG
+    np.testing.assert_allclose(got, want, atol=1e-3, rtol=0)
