@@ -20,7 +20,7 @@ def add_parser(sub, overwrite_help: str, json_help: str) -> None:
     c.add_argument("--model", required=True, metavar="CAL.osim",
                    help="model calibrated by imukin calibrate (its <body>_imu frames and data rotation)")
     c.add_argument("--predict", metavar="MODEL_DIR", help="a predictor saved by imukin predict train: predicted "
-                                                          "angles are appended to every frame")
+                                                          "angles are appended to every frame (default: none)")
     c.add_argument("--out", action="append", default=[], metavar="DEST",
                    help="udp://HOST:PORT, lsl:NAME or FILE.mot (written atomically at the end); repeatable "
                         "(default: none, the summary only)")
@@ -29,10 +29,10 @@ def add_parser(sub, overwrite_help: str, json_help: str) -> None:
                         "(auto: orientations when every sensor has them; default: %(default)s)")
     c.add_argument("--fusion", default="vqf", metavar="METHOD",
                    help="online fusion method for raw input (imukin fuse --method; default: %(default)s)")
-    c.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: at the end packet, "
+    c.add_argument("--duration", type=float, metavar="S", help="stop after this long [s] (default: at the end packet, "
                                                                   "after --idle-s without data, or Ctrl-C)")
     c.add_argument("--idle-s", type=float, default=2.0, metavar="S",
-                   help="stop when no packet arrived for S seconds once data flowed (default: %(default)s)")
+                   help="stop when no packet arrived for this long [s] once data flowed (default: %(default)s)")
     c.add_argument("--json", action="store_true", help=json_help)
     c.add_argument("--overwrite", action="store_true", help=overwrite_help)
     c.set_defaults(func=run)
