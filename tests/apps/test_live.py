@@ -221,3 +221,56 @@ def test_predicted_angles_match_the_batch_predictor(data, tmp_path):
     got = np.column_stack([a.column(f"{j}_pred_50ms") for j in joints])
     # float32 network; inputs agree to TOL_DEG
     np.testing.assert_allclose(got, want, atol=1e-3, rtol=0)
+
+
+def test_bad_ids_wrong_kind_and_corrupt_quaternions_are_counted(data, tmp_path):
+    t = read_sto(data / "orient.sto")
+    _, packets = live.table_packets(t)
+    bad = list(packets)
+    p = live.decode(bad[10])
+    bad[10] = live.encode_sample(p.kind, p.seq, p.time_s, [0, 99], p.values[:2])          # id out of range
+    p = live.decode(bad[11])
+    bad[11] = live.encode_sample(p.kind, p.seq, p.time_s, [3, 3], p.values[:2])           # id repeated
+    p = live.decode(bad[12])
+    bad[12] = live.encode_sample(live.KIND_RAW6, p.seq, p.time_s, [0], np.zeros((1, 6)))  # not the announced kind
+    p = live.decode(bad[20])
+    v = p.values.copy()
+    v[2] *= 3.0                                                                           # |q| = 3: corrupt
+    bad[20] = live.encode_sample(p.kind, p.seq, p.time_s, p.ids, v)
+    bad.insert(5, bytes(range(7)))                                                        # noise
+    stats, _ = _udp_run(data, bad, [str(tmp_path / "x.mot")])
+    assert stats.malformed == 4 and stats.missing == 0 and stats.late == 0
+    assert stats.dropouts[t.names[2]] == 1 and sum(stats.dropouts.values()) == 1
+    assert stats.frames == len(packets) - 2 - 3
+
+
+def test_udp_output_packets_carry_the_mot_columns(data, tmp_path):
+    """--out udp://: a names packet with the .mot's labels, then one float32 angles packet per frame."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5)
+    port = rx.getsockname()[1]
+    got = []
+
+    def listen():
+        while True:
+            try:
+                p = live.decode(rx.recv(65536))
+            except socket.timeout:
+                return
+            got.append(p)
+            if p.kind == live.KIND_END:
+                return
+
+    th = threading.Thread(target=listen)
+    th.start()
+    live.run_live(f"replay:{data / 'orient.sto'}@4", data / "cal.osim",
+                  out=[f"udp://127.0.0.1:{port}", str(tmp_path / "o.mot")])
+    th.join(30)
+    rx.close()
+    mot = read_mot(tmp_path / "o.mot")
+    assert got[0].kind == live.KIND_NAMES and got[0].names == mot.labels and got[-1].kind == live.KIND_END
+    ang = [p for p in got if p.kind == live.KIND_ANGLES]
+    assert [p.seq for p in ang] == list(range(mot.values.shape[0]))
+    np.testing.assert_array_equal([p.time_s for p in ang], mot.time_s)
+    np.testing.assert_array_equal(np.array([p.values for p in ang]), mot.values.astype(np.float32))

@@ -104,7 +104,9 @@ def decode(buf: bytes) -> Packet:
             names = body[9:].decode("utf-8").split("\n") if count else []
         except UnicodeDecodeError:
             raise PacketError("names are not UTF-8") from None
-        if len(names) != count or dkind not in _NVAL or not (np.isfinite(rate) and rate > 0):
+        # data announcements need a rate; an output announcement (kind 4, --out udp://) has rate 0
+        ok = (dkind in _NVAL and np.isfinite(rate) and rate > 0) or (dkind == KIND_ANGLES and rate == 0)
+        if len(names) != count or not ok:
             raise PacketError(f"names packet: {len(names)} names for count {count}, kind {dkind}, rate {rate}")
         return Packet(KIND_NAMES, seq, t, names=names, rate_hz=rate, ids=np.array([dkind]))
     if kind == KIND_END:
@@ -575,9 +577,6 @@ class LiveRunner:
 
     def sample(self, p: Packet):
         st = self.stats
-        if p.kind != self.kind:
-            st.malformed += 1
-            return None
         if self.expected is not None:
             if p.seq < self.expected:
                 st.late += 1
@@ -590,9 +589,9 @@ class LiveRunner:
                         if self.last_raw[i] is not None:
                             for _ in range(min(gap, int(self.rate_hz * 5))):
                                 f.update(*self.last_raw[i])
-        self.expected = p.seq + 1
+        self.expected = p.seq + 1   # a malformed packet below still used its number: not counted as missing too
         S = len(self.names)
-        if np.any((p.ids < 0) | (p.ids >= S)) or len(set(p.ids.tolist())) != len(p.ids):
+        if p.kind != self.kind or np.any((p.ids < 0) | (p.ids >= S)) or len(set(p.ids.tolist())) != len(p.ids):
             st.malformed += 1
             return None
         vals = np.full((S, p.values.shape[1]), np.nan)
@@ -672,7 +671,9 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
                     break
                 continue
             if p.kind == KIND_NAMES:
-                if not runner.started:
+                if int(p.ids[0]) not in _NVAL:
+                    stats.malformed += 1   # an output stream's announcement sent to an input: not data
+                elif not runner.started:
                     labels = runner.start(p.names, p.rate_hz, int(p.ids[0]))
                     _warm_up(runner)
                     for s in sinks:
