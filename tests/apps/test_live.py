@@ -274,3 +274,58 @@ def test_udp_output_packets_carry_the_mot_columns(data, tmp_path):
     assert [p.seq for p in ang] == list(range(mot.values.shape[0]))
     np.testing.assert_array_equal([p.time_s for p in ang], mot.time_s)
     np.testing.assert_array_equal(np.array([p.values for p in ang]), mot.values.astype(np.float32))
+
+
+def test_a_failing_sample_is_counted_and_the_loop_goes_on(data, tmp_path, monkeypatch):
+    orig = live.LiveRunner.sample
+    calls = {"n": 0}
+
+    def flaky(self, p):
+        calls["n"] += 1
+        if calls["n"] == 7:
+            raise RuntimeError("boom")
+        return orig(self, p)
+
+    monkeypatch.setattr(live.LiveRunner, "sample", flaky)
+    stats, lines = live.run_live(f"replay:{data / 'orient.sto'}@max", data / "cal.osim", out=[])
+    assert stats.errors == 1 and stats.frames == 299
+    assert any("1 samples failed" in s and "RuntimeError: boom" in s for s in lines)
+
+
+def test_lsl_output_stream(data, tmp_path):
+    """--out lsl:NAME: an outlet with the .mot's channel labels and one sample per frame."""
+    from tests.conftest import require
+    pylsl = require("pylsl")
+    res = {}
+    go = threading.Event()
+
+    def target():
+        go.wait(30)
+        res["r"] = live.run_live(f"replay:{data / 'orient.sto'}@1", data / "cal.osim",
+                                 out=["lsl:imukin-test-out", str(tmp_path / "o.mot")])
+
+    th = threading.Thread(target=target)
+    th.start()
+    go.set()
+    found = pylsl.resolve_byprop("name", "imukin-test-out", timeout=30)
+    assert found
+    inlet = pylsl.StreamInlet(found[0], max_buflen=60)
+    info = inlet.info(timeout=10)
+    rows = []
+    while True:
+        s, _ = inlet.pull_sample(timeout=3.0)
+        if s is None:
+            break
+        rows.append(s)
+    th.join(60)
+    mot = read_mot(tmp_path / "o.mot")
+    ch = info.desc().child("channels").child("channel")
+    labels = []
+    for _ in range(info.channel_count()):
+        labels.append(ch.child_value("label"))
+        ch = ch.next_sibling()
+    assert labels == mot.labels
+    # the inlet connects after the outlet appears: the frames it saw are the last ones of the .mot, in order
+    rows = np.array(rows)
+    assert 100 <= len(rows) <= mot.values.shape[0]
+    np.testing.assert_array_equal(rows, mot.values[-len(rows):].astype(np.float32))

@@ -474,6 +474,8 @@ class LiveStats:
     late: int = 0
     unannounced: int = 0
     unsolved: int = 0
+    errors: int = 0
+    first_error: str = ""
     dropouts: dict = field(default_factory=dict)
     latency_s: list = field(default_factory=list)
     wall_s: float = 0.0
@@ -490,7 +492,9 @@ class LiveStats:
                 f"max {self.percentile_ms(100):.3f} ms",
                 f"missing packets {self.missing}, late/duplicate {self.late}, malformed {self.malformed}, "
                 f"before the names packet {self.unannounced}, frames not solvable {self.unsolved}",
-                f"sensor dropouts (samples): {drops}"]
+                f"sensor dropouts (samples): {drops}"] + \
+            ([f"warning: {self.errors} samples failed in the pipeline and gave no frame (first: {self.first_error})"]
+             if self.errors else [])
 
 
 def _data_rotations(model_path, model, sensors) -> tuple[np.ndarray, list[str]]:
@@ -687,8 +691,9 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
                 continue
             try:
                 row = runner.sample(p)
-            except (ValueError, FloatingPointError, InputError):
-                stats.malformed += 1
+            except Exception as exc:   # the loop must survive one bad sample; counted and the first one reported
+                stats.errors += 1
+                stats.first_error = stats.first_error or f"packet {p.seq}: {type(exc).__name__}: {exc}"
                 continue
             if row is None:
                 continue

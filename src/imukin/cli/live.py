@@ -54,7 +54,7 @@ def run(a) -> list[str]:
             print(line, file=sys.stderr)
         return [json.dumps({"frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
                             "late": stats.late, "malformed": stats.malformed, "unannounced": stats.unannounced,
-                            "unsolved": stats.unsolved, "dropouts": stats.dropouts,
+                            "unsolved": stats.unsolved, "errors": stats.errors, "dropouts": stats.dropouts,
                             "latency_p50_ms": stats.percentile_ms(50), "latency_p99_ms": stats.percentile_ms(99),
                             "wall_s": stats.wall_s, "stream_s": stats.stream_s, "outputs": list(a.out)})]
     return lines
