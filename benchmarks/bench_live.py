@@ -26,7 +26,6 @@ import tempfile
 import threading
 from pathlib import Path
 
-import numpy as np
 
 
 def make_data(d: Path, walk_s: float):

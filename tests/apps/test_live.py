@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import socket
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -37,9 +36,9 @@ def data(tmp_path_factory):
     sim = simulate_imu(d / "true.osim", motion, settings=SimulationSettings(noise="mems-industrial", seed=3,
                                                                            mounting_rotation_sd_deg=0.0))
     m = sim.measured
-    raw = ImuTable(m.time_s, m.rate_hz, {n: SensorData(quat=None, acc_m_s2=_f32(s.acc_m_s2), gyr_rad_s=_f32(s.gyr_rad_s),
-                                                        mag=_f32(s.mag), mag_unit=s.mag_unit)
-                                         for n, s in m.sensors.items()}, {})
+    raw = ImuTable(m.time_s, m.rate_hz,
+                   {n: SensorData(quat=None, acc_m_s2=_f32(s.acc_m_s2), gyr_rad_s=_f32(s.gyr_rad_s), mag=_f32(s.mag),
+                                  mag_unit=s.mag_unit) for n, s in m.sensors.items()}, {})
     write_csv(raw, d / "raw.csv")
     fused, _ = fuse_table(read_csv(d / "raw.csv"), "vqf")
     q32 = ImuTable(fused.time_s, fused.rate_hz, {n: SensorData(quat=_f32(s.quat)) for n, s in fused.sensors.items()},

@@ -27,12 +27,13 @@ from imukin.io import MotionTable, write_mot
 from imukin.io.files import check_outputs
 from imukin.io.opensim_xml import closest
 from imukin.model import load_osim, read_calibration_record
-from imukin.rotation import matrix_to_quat, quat_mul, space_fixed_xyz
+from imukin.rotation import matrix_to_quat, quat_mul
 from imukin.calibration.placer import world_vertical_rotation
 
 __all__ = ["MAGIC", "VERSION", "KIND_NAMES", "KIND_QUAT", "KIND_RAW6", "KIND_RAW9", "KIND_ANGLES", "KIND_END",
            "HEADER", "Packet", "PacketError", "encode_names", "encode_sample", "encode_end", "decode",
-           "table_packets", "send_packets", "lsl_stream_info", "send_lsl", "LiveSettings", "LiveStats", "LiveRunner", "run_live", "parse_source"]
+           "table_packets", "send_packets", "lsl_stream_info", "send_lsl", "LiveSettings", "LiveStats", "LiveRunner",
+           "run_live", "parse_source"]
 
 MAGIC = b"IMKL"
 VERSION = 1
@@ -634,7 +635,8 @@ class LiveRunner:
 
 
 def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSettings = LiveSettings(),
-             overwrite: bool = False, input_kind: str = "auto", rate_hz=None, on_ready=None) -> tuple[LiveStats, list[str]]:
+             overwrite: bool = False, input_kind: str = "auto", rate_hz=None,
+             on_ready=None) -> tuple[LiveStats, list[str]]:
     """``imukin live``: run until the end packet, the idle timeout, ``settings.duration_s`` or Ctrl-C.
 
     out: sink specs (``udp://HOST:PORT``, ``lsl:NAME``, ``FILE.mot``); a .mot is written atomically at the end
