@@ -45,7 +45,8 @@ def make_data(d: Path, walk_s: float):
     fused, _ = fuse_table(raw, "vqf")
     write_sto(fused, d / "orient.sto")
     native_calibrate(d / "model.osim", d / "orient.sto", d / "cal.osim", base_imu="pelvis_imu", base_heading="z",
-                     sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.6), refine=False)
+                     sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.6), refine=False,
+                     refine_mountings_mode="none")
 
 
 def udp_run(d: Path, table, out: Path):

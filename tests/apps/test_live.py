@@ -45,7 +45,8 @@ def data(tmp_path_factory):
                    {})
     write_sto(q32, d / "orient.sto")
     native_calibrate(d / "model.osim", d / "orient.sto", d / "cal.osim", base_imu="pelvis_imu", base_heading="z",
-                     sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.2), refine=False)
+                     sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.2), refine=False,
+                     refine_mountings_mode="none")   # live and batch share the model: its accuracy is not tested here
     native_ik(d / "cal.osim", d / "orient.sto", d / "batch_orient.mot")
     # the batch pipeline on the raw data: fuse_table (VQF batch) -> .sto -> native_ik
     write_sto(fused, d / "fused.sto")
