@@ -14,6 +14,8 @@ from imukin.errors import ConfigError, InputError, ModelError
 from imukin.io import ImuTable, SensorData, read_csv, read_mot, read_sto, write_csv, write_sto
 from imukin.io.files import atomic_write_text
 from imukin.simulate import GaitParams, SimulationSettings, lower_limb_osim, simulate_imu, trial
+from imukin.apps.demo import forward_axis
+from imukin.model import load_osim
 from imukin.workflow import fuse_table, native_calibrate, native_ik
 
 RATE = 100.0
@@ -44,9 +46,12 @@ def data(tmp_path_factory):
     q32 = ImuTable(fused.time_s, fused.rate_hz, {n: SensorData(quat=_f32(s.quat)) for n, s in fused.sensors.items()},
                    {})
     write_sto(q32, d / "orient.sto")
-    native_calibrate(d / "model.osim", d / "orient.sto", d / "cal.osim", base_imu="pelvis_imu", base_heading="z",
-                     sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.2), refine=False,
-                     refine_mountings_mode="none")   # live and batch share the model: its accuracy is not tested here
+    # calibrated as `imukin calibrate` and `imukin demo` do by default (heading and mountings refined on the
+    # walking): live and batch below read this one model
+    cal = native_calibrate(d / "model.osim", d / "orient.sto", d / "cal.osim", base_imu="pelvis_imu",
+                           base_heading=forward_axis(load_osim(d / "true.osim"), "pelvis_imu"),
+                           sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.2))
+    assert cal.movement is not None and cal.movement.applied, cal.lines
     native_ik(d / "cal.osim", d / "orient.sto", d / "batch_orient.mot")
     # the batch pipeline on the raw data: fuse_table (VQF batch) -> .sto -> native_ik
     write_sto(fused, d / "fused.sto")

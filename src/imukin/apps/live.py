@@ -14,6 +14,7 @@ End-to-end latency is measured per frame from the packet's arrival to the last s
 
 from __future__ import annotations
 
+import gc
 import socket
 import struct
 import time
@@ -33,7 +34,7 @@ from imukin.calibration.placer import world_vertical_rotation
 __all__ = ["MAGIC", "VERSION", "KIND_NAMES", "KIND_QUAT", "KIND_RAW6", "KIND_RAW9", "KIND_ANGLES", "KIND_END",
            "HEADER", "Packet", "PacketError", "encode_names", "encode_sample", "encode_end", "decode",
            "table_packets", "send_packets", "lsl_stream_info", "send_lsl", "LiveSettings", "LiveStats", "LiveRunner",
-           "run_live", "parse_source"]
+           "run_live", "parse_source", "STAGES"]
 
 MAGIC = b"IMKL"
 VERSION = 1
@@ -41,6 +42,9 @@ KIND_NAMES, KIND_QUAT, KIND_RAW6, KIND_RAW9, KIND_ANGLES, KIND_END = 0, 1, 2, 3,
 #: magic, version, kind, count, sequence number, timestamp [s] (little-endian, 20 bytes)
 HEADER = struct.Struct("<4sBBHId")
 _NVAL = {KIND_QUAT: 4, KIND_RAW6: 6, KIND_RAW9: 9}
+#: the per-frame stages timed in :attr:`LiveStats.stage_s`: packet decoding, checks and fusion (raw input) or the
+#: quaternion checks, data rotation and IK, prediction, the sinks
+STAGES = ("decode", "fusion", "ik", "predict", "output")
 
 
 class PacketError(ValueError):
@@ -289,10 +293,13 @@ class _LslSource:
 
     def __init__(self, name: str, timeout_s: float = 10.0):
         import pylsl
-        found = pylsl.resolve_byprop("name", name, timeout=timeout_s)
+        if not name:
+            raise ConfigError("--source lsl: names no stream", hint="write lsl:STREAM_NAME")
+        found = pylsl.resolve_byprop("name", name, timeout=min(timeout_s, pylsl.FOREVER))
         if not found:
-            raise ConfigError(f"no LSL stream named {name!r} found within {timeout_s:g} s",
-                              hint="start the sender first, or check the name with an LSL browser")
+            raise ConfigError(f"no LSL stream named {name!r} appeared within {timeout_s:g} s",
+                              hint="start the sender first, check the name with an LSL browser, or wait longer "
+                                   "(--wait-s)")
         self.inlet = pylsl.StreamInlet(found[0], max_buflen=60)
         full = self.inlet.info(timeout=timeout_s)
         n_ch = full.channel_count()
@@ -339,8 +346,9 @@ class _LslSource:
         self.inlet.close_stream()
 
 
-def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None):
-    """``udp://HOST:PORT``, ``lsl:NAME`` or ``replay:FILE[@RATE]`` (RATE: times real time, ``max``: unpaced)."""
+def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None, wait_s: float = 10.0):
+    """``udp://HOST:PORT``, ``lsl:NAME`` or ``replay:FILE[@RATE]`` (RATE: times real time, ``max``: unpaced).
+    wait_s: how long an LSL stream may take to appear [s]."""
     if spec.startswith("udp://"):
         host, _, port = spec[6:].rpartition(":")
         if not host or not port.isdigit():
@@ -352,7 +360,7 @@ def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None):
         except (ImportError, RuntimeError) as exc:
             raise ConfigError(f"--source lsl: needs pylsl with its liblsl ({exc})",
                               hint="pip install pylsl") from None
-        return _LslSource(spec[4:])
+        return _LslSource(spec[4:], wait_s)
     if spec.startswith("replay:"):
         body = spec[7:]
         speed = 1.0
@@ -381,6 +389,7 @@ def _is_float(s: str) -> bool:
 class _MotSink:
     def __init__(self, path: Path, overwrite: bool):
         check_outputs([path], overwrite=overwrite)
+        self.spec = str(path)
         self.path, self.overwrite = path, overwrite
         self.rows: list[np.ndarray] = []
         self.times: list[float] = []
@@ -399,9 +408,26 @@ class _MotSink:
 
 
 class _UdpSink:
-    def __init__(self, host, port):
-        self.addr = (host, port)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    def __init__(self, spec, host, port):
+        """Resolves HOST and checks there is a route to it now (one ConfigError, before anything runs); sends
+        from an unconnected socket, so a receiver started later (or restarted) still gets the frames."""
+        self.spec = spec
+        try:
+            fam, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+        except (socket.gaierror, UnicodeError) as exc:
+            raise ConfigError(f"--out {spec}: cannot resolve host {host!r} "
+                              f"({getattr(exc, 'strerror', None) or exc})",
+                              hint="check the name, or give the receiver's IP address") from None
+        probe = socket.socket(fam, socket.SOCK_DGRAM)
+        try:
+            probe.connect(addr)   # UDP connect sends nothing: it only asks the kernel for a route
+        except OSError as exc:
+            raise ConfigError(f"--out {spec}: host {host} is unreachable ({exc.strerror or exc})",
+                              hint="check the address and the network (is the interface up?)") from None
+        finally:
+            probe.close()
+        self.addr = addr
+        self.sock = socket.socket(fam, socket.SOCK_DGRAM)
 
     def start(self, labels):
         body = struct.pack("<dB", 0.0, KIND_ANGLES) + "\n".join(labels).encode()
@@ -418,6 +444,7 @@ class _UdpSink:
 class _LslSink:
     def __init__(self, name):
         self.name = name
+        self.spec = f"lsl:{name}"
 
     def start(self, labels):
         import pylsl
@@ -438,10 +465,13 @@ class _LslSink:
 def _sink(spec: str, overwrite: bool):
     if spec.startswith("udp://"):
         host, _, port = spec[6:].rpartition(":")
-        if not host or not port.isdigit():
-            raise ConfigError(f"--out {spec!r}: expected udp://HOST:PORT")
-        return _UdpSink(host, int(port))
+        host = host[1:-1] if host.startswith("[") and host.endswith("]") else host   # [IPv6]:port
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"--out {spec!r}: expected udp://HOST:PORT with a port 1-65535")
+        return _UdpSink(spec, host, int(port))
     if spec.startswith("lsl:"):
+        if not spec[4:]:
+            raise ConfigError(f"--out {spec!r}: expected lsl:NAME")
         return _LslSink(spec[4:])
     p = Path(spec)
     if p.suffix.lower() != ".mot":
@@ -456,17 +486,23 @@ def _sink(spec: str, overwrite: bool):
 class LiveSettings:
     """fusion_method: an online method of :func:`imukin.fusion.stream` (raw input); idle_s: stop after this
     long without a packet once data has arrived (UDP/LSL); duration_s: stop after this long (None: until the end
-    packet, the idle timeout or Ctrl-C); predict_threads: torch threads of the predictor."""
+    packet, the idle timeout or Ctrl-C); wait_s: how long to wait for the source before giving up with an error
+    (LSL: the stream to appear; UDP: the first packet; ``inf``: forever); predict_threads: torch threads of the
+    predictor."""
 
     fusion_method: str = "vqf"
     idle_s: float = 2.0
     duration_s: float | None = None
+    wait_s: float = 10.0
     predict_threads: int = 1
 
 
 @dataclass
 class LiveStats:
-    """Counts and latencies of a live run; ``latency_s`` (F,) per output frame, arrival to the last sink."""
+    """Counts and latencies of a live run; ``latency_s`` (F,) per output frame, arrival to the last sink;
+    ``stage_s`` (F, 5) the same frames split into :data:`STAGES` [s]; ``busy_wall_s``: the first data packet's
+    arrival to the last frame's output (start-up excluded); ``output_errors``: sink sends that failed (e.g. a
+    UDP receiver's ICMP error), the frame still counted as output by the other sinks."""
 
     frames: int = 0
     packets: int = 0
@@ -477,13 +513,51 @@ class LiveStats:
     unsolved: int = 0
     errors: int = 0
     first_error: str = ""
+    first_output_error: str = ""
+    output_errors: int = 0
     dropouts: dict = field(default_factory=dict)
-    latency_s: list = field(default_factory=list)
     wall_s: float = 0.0
     stream_s: float = 0.0
+    busy_wall_s: float = 0.0
+    # per frame: latency, then the stages; preallocated and grown by doubling, so a frame adds no Python object
+    # (nothing new for the garbage collector to sweep in a run of hours)
+    _times: np.ndarray = field(default_factory=lambda: np.empty((8192, 1 + len(STAGES))), repr=False)
+    _n: int = 0
+
+    def add_frame(self, latency_s: float, *stage_s: float) -> None:
+        if self._n == len(self._times):
+            self._times = np.concatenate([self._times, np.empty_like(self._times)])
+        self._times[self._n] = (latency_s, *stage_s)
+        self._n += 1
+
+    @property
+    def latency_s(self) -> np.ndarray:
+        """(F,) [s] per output frame, arrival to the last sink's return."""
+        return self._times[:self._n, 0]
+
+    @property
+    def stage_s(self) -> np.ndarray:
+        """(F, len(STAGES)) [s] per output frame."""
+        return self._times[:self._n, 1:]
 
     def percentile_ms(self, p: float) -> float:
-        return float(np.percentile(self.latency_s, p) * 1e3) if self.latency_s else float("nan")
+        return float(np.percentile(self.latency_s, p) * 1e3) if self._n else float("nan")
+
+    def stage_percentiles_ms(self) -> dict:
+        """{stage: (p50, p99)} [ms] per frame, stages as :data:`STAGES`."""
+        if not self._n:
+            return {k: (float("nan"), float("nan")) for k in STAGES}
+        a = self.stage_s * 1e3
+        return {k: (float(np.percentile(a[:, i], 50)), float(np.percentile(a[:, i], 99)))
+                for i, k in enumerate(STAGES)}
+
+    @property
+    def x_real_time(self) -> float:
+        """Frames output per second of busy wall time over the stream's rate: how many times real time the
+        pipeline kept up (meaningful for an unpaced replay, ``@max``; paced sources give about 1)."""
+        if self.frames < 2 or not self.busy_wall_s > 0 or not self.stream_s > 0:
+            return float("nan")
+        return self.stream_s / self.busy_wall_s
 
     def lines(self) -> list[str]:
         drops = ", ".join(f"{k} {v}" for k, v in self.dropouts.items() if v) or "none"
@@ -491,11 +565,15 @@ class LiveStats:
                 f"(stream {self.stream_s:.2f} s)",
                 f"latency arrival -> output: p50 {self.percentile_ms(50):.3f} ms, p99 {self.percentile_ms(99):.3f} ms, "
                 f"max {self.percentile_ms(100):.3f} ms",
+                "per stage p50/p99 [ms]: " + ", ".join(f"{k} {a:.3f}/{b:.3f}"
+                                                      for k, (a, b) in self.stage_percentiles_ms().items()),
                 f"missing packets {self.missing}, late/duplicate {self.late}, malformed {self.malformed}, "
                 f"before the names packet {self.unannounced}, frames not solvable {self.unsolved}",
                 f"sensor dropouts (samples): {drops}"] + \
             ([f"warning: {self.errors} samples failed in the pipeline and gave no frame (first: {self.first_error})"]
-             if self.errors else [])
+             if self.errors else []) + \
+            ([f"warning: {self.output_errors} frame sends to an output failed (first: {self.first_output_error})"]
+             if self.output_errors else [])
 
 
 def _data_rotations(model_path, model, sensors) -> tuple[np.ndarray, list[str]]:
@@ -516,6 +594,7 @@ class LiveRunner:
     returns the output row (coordinates [deg for rotational], then predicted angles [deg]) or None."""
 
     def __init__(self, model_path, settings: LiveSettings = LiveSettings(), predictor_dir=None):
+        from imukin import fusion
         from imukin.ik import OrientationIK
         self.model_path = Path(model_path)
         self.model = load_osim(model_path)
@@ -525,6 +604,30 @@ class LiveRunner:
         self.stats = LiveStats()
         self.started = False
         self.lines: list[str] = []
+        self.imu_frames = [n.name for n in self.model.nodes if n.name.endswith("_imu")]
+        fusion.stream(settings.fusion_method, 100.0)   # an unknown or offline method: its error now, not at data
+        self.predictor = None
+        if predictor_dir is not None:
+            from imukin.predict.io import load_predictor   # lazy: torch
+            self.predictor = load_predictor(predictor_dir)
+
+    def warm_up(self):
+        """Run each stage once on dummy data, so that nothing is loaded, compiled or optimised at the first
+        real frame: the numba IK kernel (one solve over every IMU frame of the model), the fusion filter, and
+        the predictor's TorchScript module (its profiling executor optimises on the first calls)."""
+        from imukin import fusion
+        if self.imu_frames:
+            self.OrientationIK(self.model, self.imu_frames).streaming().update(
+                np.tile([1.0, 0, 0, 0], (len(self.imu_frames), 1)))
+        f = fusion.stream(self.settings.fusion_method, 100.0)
+        for _ in range(3):
+            f.update(np.zeros(3), np.array([0.0, 0.0, 9.81]), np.array([0.3, 0.0, -0.4]))
+        if self.predictor is not None:
+            from imukin.predict.streaming import StreamingPredictor
+            sp = StreamingPredictor(self.predictor, threads=self.settings.predict_threads)
+            x = np.tile([1.0, 0, 0, 0], len(sp.sensors)) if sp.model_type == "lstm-raw" else np.zeros(sp.n_features)
+            for _ in range(5):
+                sp.step(x)
 
     def start(self, names: list[str], rate_hz: float, kind: int):
         from imukin import fusion
@@ -549,10 +652,12 @@ class LiveRunner:
             self.last_raw = [None] * len(names)
         self.stats.dropouts = {s: 0 for s in names}
         self.labels = list(model.coordinate_names)
+        self.rot_idx = np.flatnonzero(self.ik.rotational)
+        self.t_stage = (0.0, 0.0, 0.0)
         self.pred = None
         if self.predictor_dir is not None:
             from imukin.predict.streaming import StreamingPredictor   # lazy: torch
-            self.pred = StreamingPredictor(self.predictor_dir, input_rate_hz=rate_hz,
+            self.pred = StreamingPredictor(self.predictor, input_rate_hz=rate_hz,
                                            threads=self.settings.predict_threads)
             missing = [j for j in self.pred.input_joints if j not in self.labels]
             if self.pred.model_type == "lstm-raw":
@@ -560,6 +665,10 @@ class LiveRunner:
             if missing:
                 raise ModelError(f"the predictor needs {', '.join(missing)}, which this model/stream lacks",
                                  path=self.predictor_dir)
+            self.pred_cols = np.array([self.names.index(c) for c in self.pred.sensors] if
+                                      self.pred.model_type == "lstm-raw" else
+                                      [self.labels.index(j) for j in self.pred.input_joints], dtype=np.int64)
+            self.pred_nan = np.full(len(self.pred.horizons_ms) * len(self.pred.joints), np.nan)
             self.labels += [f"{j}_pred_{h:g}ms" for h in self.pred.horizons_ms for j in self.pred.joints]
         self.expected = None
         self.started = True
@@ -581,6 +690,9 @@ class LiveRunner:
         return self.sik.update(qg)
 
     def sample(self, p: Packet):
+        """The output row of one data packet (coordinates [deg for rotational], then predicted angles [deg]), or
+        None (late, malformed); the time of each stage in ``self.t_stage`` (fusion, ik, predict) [s]."""
+        t0 = time.perf_counter()
         st = self.stats
         if self.expected is not None:
             if p.seq < self.expected:
@@ -596,41 +708,43 @@ class LiveRunner:
                                 f.update(*self.last_raw[i])
         self.expected = p.seq + 1   # a malformed packet below still used its number: not counted as missing too
         S = len(self.names)
-        if p.kind != self.kind or np.any((p.ids < 0) | (p.ids >= S)) or len(set(p.ids.tolist())) != len(p.ids):
+        ids = p.ids
+        if p.kind != self.kind or (ids.size and (ids.min() < 0 or ids.max() >= S)) or \
+                len(set(ids.tolist())) != ids.size:
             st.malformed += 1
             return None
         vals = np.full((S, p.values.shape[1]), np.nan)
-        vals[p.ids] = p.values
-        present = np.all(np.isfinite(vals), axis=1)
-        quats = np.full((S, 4), np.nan)
-        for i in range(S):
-            if not present[i]:
-                st.dropouts[self.names[i]] += 1
-                if self.filters is not None and self.last_raw[i] is not None:
-                    self.filters[i].update(*self.last_raw[i])
-                continue
-            v = vals[i]
-            if self.filters is None:
-                n = np.linalg.norm(v)
-                if not 0.5 < n < 1.5:   # not a unit quaternion: a corrupt block, treated as a dropout
+        vals[ids] = p.values
+        present = np.isfinite(vals).all(axis=1)
+        if self.filters is None:
+            n = np.sqrt(np.einsum("ij,ij->i", vals, vals))
+            ok = present & (n > 0.5) & (n < 1.5)   # else not a unit quaternion: a corrupt block, a dropout
+            quats = vals / n[:, None]
+            if not ok.all():
+                quats[~ok] = np.nan
+                for i in np.flatnonzero(~ok):
                     st.dropouts[self.names[i]] += 1
+        else:
+            quats = np.full((S, 4), np.nan)
+            for i in range(S):
+                if not present[i]:
+                    st.dropouts[self.names[i]] += 1
+                    if self.last_raw[i] is not None:
+                        self.filters[i].update(*self.last_raw[i])
                     continue
-                quats[i] = v / n
-            else:
+                v = vals[i]
                 raw = (v[0:3], v[3:6], v[6:9] if v.size == 9 else None)
                 self.last_raw[i] = raw
                 quats[i] = self.filters[i].update(*raw)
-        q = self._solve(quats[self.col])
-        row = q.copy()
-        row[self.ik.rotational] = np.degrees(row[self.ik.rotational])
+        t1 = time.perf_counter()
+        row = self._solve(quats[self.col])
+        row[self.rot_idx] *= 180.0 / np.pi
+        t2 = time.perf_counter()
         if self.pred is not None:
-            if self.pred.model_type == "lstm-raw":
-                x = quats[[self.names.index(s) for s in self.pred.sensors]]
-            else:
-                x = row[[self.labels.index(j) for j in self.pred.input_joints]]
-            y = self.pred.step(x).reshape(-1) if np.all(np.isfinite(x)) else \
-                np.full(len(self.pred.horizons_ms) * len(self.pred.joints), np.nan)
+            x = quats[self.pred_cols] if self.pred.model_type == "lstm-raw" else row[self.pred_cols]
+            y = self.pred.step(x).reshape(-1) if np.isfinite(x).all() else self.pred_nan
             row = np.concatenate([row, y])
+        self.t_stage = (t1 - t0, t2 - t1, time.perf_counter() - t2)
         return row
 
 
@@ -640,25 +754,38 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
     """``imukin live``: run until the end packet, the idle timeout, ``settings.duration_s`` or Ctrl-C.
 
     out: sink specs (``udp://HOST:PORT``, ``lsl:NAME``, ``FILE.mot``); a .mot is written atomically at the end
-    (also after Ctrl-C). on_ready(address): called once the source listens (UDP: the bound address)."""
+    (also after Ctrl-C). on_ready(address): called once the source listens (UDP: the bound address).
+
+    Everything slow happens before the source listens: the model, the compiled IK kernels, the fusion filter
+    and the predictor (torch, TorchScript's first optimising calls) are loaded and run once on dummy data, so
+    the first frame costs what any other does; the objects alive then are frozen out of the garbage
+    collector's sweeps (``gc.freeze``), which otherwise pause the loop for milliseconds once torch is loaded."""
     sinks = [_sink(s, overwrite) for s in out]
     runner = LiveRunner(model_path, settings, predict)
-    # load the compiled IK kernels before the first packet (they are cached on disk after install)
-    src = parse_source(source, input_kind=input_kind, rate_hz=rate_hz)
+    runner.warm_up()
+    src = parse_source(source, input_kind=input_kind, rate_hz=rate_hz, wait_s=settings.wait_s)
     stats = runner.stats
-    if on_ready is not None:
-        on_ready(getattr(src, "address", None))
-    t_start = time.perf_counter()
     t_last = None
     t_first_data = None
+    t_first_arrival = None
     seq = 0
+    clock = time.perf_counter
+    t_start = None
     try:
+        gc.collect()
+        gc.freeze()
+        if on_ready is not None:
+            on_ready(getattr(src, "address", None))
+        t_start = clock()
         while True:
-            now = time.perf_counter()
+            now = clock()
             if settings.duration_s is not None and now - t_start > settings.duration_s:
                 break
             if t_last is not None and now - t_last > settings.idle_s:
                 break
+            if t_last is None and now - t_start > settings.wait_s:
+                raise InputError(f"no packet arrived from {source} within {settings.wait_s:g} s",
+                                 hint="start the sender and check its address (or wait longer: --wait-s)")
             got = src.recv(0.1)
             if got is None:
                 break
@@ -681,16 +808,16 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
                     stats.malformed += 1   # an output stream's announcement sent to an input: not data
                 elif not runner.started:
                     labels = runner.start(p.names, p.rate_hz, int(p.ids[0]))
-                    _warm_up(runner)
                     for s in sinks:
                         s.start(labels)
-                    t_last = time.perf_counter()   # the warm-up is not idle time
+                    t_last = clock()   # the set-up is not idle time
                 elif p.names != runner.names:
                     stats.malformed += 1   # a different announcement mid-stream: ignored, counted
                 continue
             if not runner.started:
                 stats.unannounced += 1
                 continue
+            t_dec = clock()
             try:
                 row = runner.sample(p)
             except Exception as exc:   # the loop must survive one bad sample; counted and the first one reported
@@ -700,16 +827,24 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
             if row is None:
                 continue
             if t_first_data is None:
-                t_first_data = p.time_s
+                t_first_data, t_first_arrival = p.time_s, arrival
+            t_out = clock()
             for s in sinks:
-                s.emit(seq, p.time_s, row)
+                try:
+                    s.emit(seq, p.time_s, row)
+                except OSError as exc:   # e.g. a UDP receiver's ICMP "port unreachable": counted, the loop goes on
+                    stats.output_errors += 1
+                    stats.first_output_error = stats.first_output_error or f"{s.spec}: {exc}"
             seq += 1
             stats.frames += 1
             stats.stream_s = p.time_s - t_first_data
-            stats.latency_s.append(time.perf_counter() - arrival)
+            done = clock()
+            stats.add_frame(done - arrival, t_dec - arrival, *runner.t_stage, done - t_out)
+            stats.busy_wall_s = done - t_first_arrival
     finally:
+        gc.unfreeze()
         src.close()
-        stats.wall_s = time.perf_counter() - t_start
+        stats.wall_s = time.perf_counter() - t_start if t_start is not None else 0.0
         if runner.started:
             for s in sinks:
                 s.close()
@@ -718,9 +853,3 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
                          f"({stats.packets} packets, {stats.unannounced} data packets before any names packet)",
                          hint="start the sender, check the port, and send the names packet first (docs/live.md)")
     return stats, runner.lines + stats.lines()
-
-
-def _warm_up(runner: LiveRunner):
-    """One throw-away solve so the compiled kernels are loaded before the first real frame."""
-    sik = runner.ik.streaming()
-    sik.update(np.tile([1.0, 0, 0, 0], (len(runner.sensors), 1)))
