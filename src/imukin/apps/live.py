@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from imukin.errors import ConfigError, InputError, ModelError
 from imukin.io import MotionTable, write_mot
 from imukin.io.files import check_outputs
 from imukin.io.opensim_xml import closest
 from imukin.model import load_osim, read_calibration_record
-from imukin.rotation import matrix_to_quat, quat_mul
 from imukin.calibration.placer import world_vertical_rotation
 
 __all__ = ["MAGIC", "VERSION", "KIND_NAMES", "KIND_QUAT", "KIND_RAW6", "KIND_RAW9", "KIND_ANGLES", "KIND_END",
@@ -577,16 +577,42 @@ class LiveStats:
 
 
 def _data_rotations(model_path, model, sensors) -> tuple[np.ndarray, list[str]]:
-    """Per-sensor quaternions (S, 4) of the data rotation ``imukin ik`` applies (the calibration record)."""
+    """Per-sensor matrices (S, 3, 3) of the data rotation ``imukin ik`` applies (the calibration record)."""
     rec = read_calibration_record(model_path)
     if rec is None:
-        return (np.tile([1.0, 0, 0, 0], (len(sensors), 1)),
+        return (np.tile(np.eye(3), (len(sensors), 1, 1)),
                 ["warning: model has no imukin calibration record: data used as is (no data rotation)"])
     R = np.asarray(rec["R_world_to_ground"], float)
     sh = rec.get("sensor_heading_rad") or {}
     Rs = [R @ world_vertical_rotation(rec["sensor_to_opensim_rad"], sh.get(s, 0.0)) if sh else R for s in sensors]
-    return matrix_to_quat(np.stack(Rs)), [f"data rotation from the calibration record (heading "
-                                          f"{np.degrees(rec['heading_rad']):+.2f} deg)"]
+    return np.ascontiguousarray(np.stack(Rs)), [f"data rotation from the calibration record (heading "
+                                                f"{np.degrees(rec['heading_rad']):+.2f} deg)"]
+
+
+@njit(cache=True)
+def _ground_matrices(R_data, quats, col, R_out, valid_out):  # pragma: no cover - numba
+    """One frame's IK input, in one compiled call: for each model-ordered sensor k, the stream's quaternion
+    ``quats[col[k]]`` (S, 4 sensor-to-earth, NaN row: absent) -> R_out[k] = R_data[k] @ R(q / |q|) (what
+    ``imukin ik`` computes as ``R_data @ quat_to_matrix(q)``), or the identity and valid_out[k] False."""
+    for k in range(col.size):
+        w, x, y, z = quats[col[k], 0], quats[col[k], 1], quats[col[k], 2], quats[col[k], 3]
+        n = np.sqrt(w * w + x * x + y * y + z * z)
+        ok = np.isfinite(n) and n > 0.0
+        valid_out[k] = ok
+        if not ok:
+            for i in range(3):
+                for j in range(3):
+                    R_out[k, i, j] = 1.0 if i == j else 0.0
+            continue
+        w, x, y, z = w / n, x / n, y / n, z / n
+        m00, m01, m02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        m10, m11, m12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        m20, m21, m22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        for i in range(3):
+            a0, a1, a2 = R_data[k, i, 0], R_data[k, i, 1], R_data[k, i, 2]
+            R_out[k, i, 0] = a0 * m00 + a1 * m10 + a2 * m20
+            R_out[k, i, 1] = a0 * m01 + a1 * m11 + a2 * m21
+            R_out[k, i, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
 class LiveRunner:
@@ -617,8 +643,10 @@ class LiveRunner:
         the predictor's TorchScript module (its profiling executor optimises on the first calls)."""
         from imukin import fusion
         if self.imu_frames:
-            self.OrientationIK(self.model, self.imu_frames).streaming().update(
-                np.tile([1.0, 0, 0, 0], (len(self.imu_frames), 1)))
+            S = len(self.imu_frames)
+            R, valid = np.empty((S, 3, 3)), np.empty(S, dtype=np.bool_)
+            _ground_matrices(np.tile(np.eye(3), (S, 1, 1)), np.tile([1.0, 0, 0, 0], (S, 1)), np.arange(S), R, valid)
+            self.OrientationIK(self.model, self.imu_frames).streaming().update_matrices(R, valid)
         f = fusion.stream(self.settings.fusion_method, 100.0)
         for _ in range(3):
             f.update(np.zeros(3), np.array([0.0, 0.0, 9.81]), np.array([0.3, 0.0, -0.4]))
@@ -643,7 +671,10 @@ class LiveRunner:
         self.sensors = sorted(names, key=model.frame_index)       # model order, as imukin ik
         self.col = np.array([names.index(s) for s in self.sensors])
         self.rate_hz, self.kind = float(rate_hz), kind
-        self.q_data, self.lines = _data_rotations(self.model_path, model, self.sensors)
+        self.R_data, self.lines = _data_rotations(self.model_path, model, self.sensors)
+        self.R_frame = np.empty((len(self.sensors), 3, 3))     # reused every frame
+        self.valid_frame = np.empty(len(self.sensors), dtype=np.bool_)
+        self.nan_row = np.full(model.compiled().n_coord, np.nan)
         self.ik = self.OrientationIK(model, self.sensors)
         self.sik = self.ik.streaming()
         self.filters = None
@@ -677,17 +708,16 @@ class LiveRunner:
         return self.labels
 
     def _solve(self, quats):
-        """quats (S,4) in the data frame, NaN rows for absent sensors -> q (n_coord,) or NaN."""
-        valid = np.all(np.isfinite(quats), axis=1)
+        """quats (S, 4) in the stream's order and the data frame, NaN rows for absent sensors -> q (n_coord,)
+        [rad, m] or NaN."""
+        _ground_matrices(self.R_data, quats, self.col, self.R_frame, self.valid_frame)
+        valid = self.valid_frame
         # every sensor present is the whole set: solvable by definition (skips the per-frame pattern check)
         if not valid.all() and not self.ik.solvable(valid[None])[0]:
             self.stats.unsolved += 1
             self.sik.q = self.ik.q_start.copy()  # after a gap from the start pose, as the batch solve
-            return np.full(self.model.compiled().n_coord, np.nan)
-        if valid.all():
-            return self.sik.update(quat_mul(self.q_data, quats))
-        qg = np.where(valid[:, None], quat_mul(self.q_data, np.where(valid[:, None], quats, [1.0, 0, 0, 0])), np.nan)
-        return self.sik.update(qg)
+            return self.nan_row.copy()
+        return self.sik.update_matrices(self.R_frame, valid)
 
     def sample(self, p: Packet):
         """The output row of one data packet (coordinates [deg for rotational], then predicted angles [deg]), or
@@ -737,7 +767,7 @@ class LiveRunner:
                 self.last_raw[i] = raw
                 quats[i] = self.filters[i].update(*raw)
         t1 = time.perf_counter()
-        row = self._solve(quats[self.col])
+        row = self._solve(quats)
         row[self.rot_idx] *= 180.0 / np.pi
         t2 = time.perf_counter()
         if self.pred is not None:

@@ -369,6 +369,16 @@ class StreamingIK:
             st.max_iterations, st.tolerance_rad, self.errors_rad)
         return self.q.copy()
 
+    def update_matrices(self, R: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """:meth:`update` without conversions or checks, for a caller that made them once (``imukin live``):
+        R (S, 3, 3) C-contiguous float64 sensor-to-ground matrices (an absent sensor's row: any finite matrix),
+        valid (S,) bool, the sensors present. Returns q (n_coord,) [rad, m]."""
+        st = self.ik.settings
+        self.cost, self.iterations = kernels.solve_frame(
+            self.q, self.ik.free, self.ik.lb, self.ik.ub, R, valid, self.ik.weights, *self._args,
+            st.max_iterations, st.tolerance_rad, self.errors_rad)
+        return self.q.copy()
+
 
 def solve_orientation_ik(model: Model, time_s, orientations, sensor_names, weights=None, settings=None) -> IKResult:
     """Functional form of ``OrientationIK(model, sensor_names, weights, settings).solve(time_s, orientations)``."""
