@@ -334,3 +334,40 @@ def test_lsl_output_stream(data, tmp_path):
     rows = np.array(rows)
     assert 100 <= len(rows) <= mot.values.shape[0]
     np.testing.assert_array_equal(rows, mot.values[-len(rows):].astype(np.float32))
+
+
+def test_stream_without_some_model_sensors_matches_batch_and_warns(data, tmp_path):
+    """A stream lacking two of the model's IMUs: solved with the others, as imukin ik on the same file, named."""
+    t = read_sto(data / "orient.sto")
+    keep = {n: s for n, s in t.sensors.items() if n not in ("calcn_l_imu", "calcn_r_imu")}
+    write_sto(ImuTable(t.time_s, t.rate_hz, keep, {}), tmp_path / "six.sto")
+    native_ik(data / "cal.osim", tmp_path / "six.sto", tmp_path / "batch_six.mot")
+    stats, lines = live.run_live(f"replay:{tmp_path / 'six.sto'}@max", data / "cal.osim",
+                                 out=[str(tmp_path / "live_six.mot")])
+    warn = [s for s in lines if "get no data from the stream" in s]
+    assert len(warn) == 1 and "calcn_r_imu, calcn_l_imu" in warn[0] and "ankle_angle_r" in warn[0], lines
+    _compare(read_mot(tmp_path / "live_six.mot"), read_mot(tmp_path / "batch_six.mot"), TOL_DEG)
+
+
+def test_summary_lines_name_every_count(data, tmp_path):
+    _, packets = live.table_packets(read_sto(data / "orient.sto"))
+    bad = list(packets)
+    del bad[30:32]                       # 2 missing
+    bad.insert(60, b"IMKL")              # 1 malformed
+    stats, lines = _udp_run(data, bad, [])
+    text = "\n".join(lines)
+    assert "missing packets 2, late/duplicate 0, malformed 1" in text
+    assert f"p50 {stats.percentile_ms(50):.3f} ms, p99 {stats.percentile_ms(99):.3f} ms" in text
+    assert "sensor dropouts (samples): none" in text and "per stage p50/p99 [ms]: decode" in text
+
+
+def test_a_failing_output_is_counted_and_the_loop_goes_on(data, tmp_path, monkeypatch):
+    def refuse(self, seq, t, row):
+        raise ConnectionRefusedError(111, "Connection refused")
+
+    monkeypatch.setattr(live._UdpSink, "emit", refuse)
+    stats, lines = live.run_live(f"replay:{data / 'orient.sto'}@max", data / "cal.osim",
+                                 out=["udp://127.0.0.1:9", str(tmp_path / "o.mot")])
+    assert stats.output_errors == stats.frames == 300
+    assert any("300 frame sends to an output failed (first: udp://127.0.0.1:9:" in s for s in lines)
+    _compare(read_mot(tmp_path / "o.mot"), read_mot(data / "batch_orient.mot"), TOL_DEG)

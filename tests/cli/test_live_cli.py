@@ -30,3 +30,55 @@ def test_errors_are_one_line(data, capsys):  # noqa: F811
     assert main(["live", "--source", f"replay:{data / 'orient.sto'}", "--model", str(data / "model.osim")]) == 2
     err = capsys.readouterr().err
     assert "stream sensor(s) with no frame in the model: pelvis_imu" in err
+
+
+def test_json_is_only_json_and_reports_counts_and_stages(data, tmp_path, capsys):  # noqa: F811
+    argv = ["live", "--source", f"replay:{data / 'orient.sto'}@max", "--model", str(data / "cal.osim"), "--json"]
+    assert main(argv) == 0
+    cap = capsys.readouterr()
+    rep = json.loads(cap.out)    # the whole of stdout is one JSON document
+    for k in ("missing", "late", "malformed", "dropouts", "latency_p50_ms", "latency_p99_ms", "x_real_time"):
+        assert k in rep
+    assert set(rep["stages_p50_p99_ms"]) == {"decode", "fusion", "ik", "predict", "output"}
+    assert rep["latency_p50_ms"] <= rep["latency_p99_ms"]
+    # the human summary went to stderr
+    assert "latency arrival -> output: p50" in cap.err and "missing packets 0" in cap.err
+
+
+def _error_line(err: str) -> str:
+    """The one error line of stderr (a slow start may add a progress line before it); no traceback."""
+    assert "Traceback" not in err
+    lines = [s for s in err.splitlines() if s.startswith("imukin: error:")]
+    assert len(lines) == 1 and not [s for s in err.splitlines() if s.strip() and s not in lines
+                                    and not s.startswith("imukin live: ")], err
+    return lines[0]
+
+
+def test_unresolvable_output_host_is_one_line_before_anything_runs(data, tmp_path, capsys):  # noqa: F811
+    out = tmp_path / "x.mot"
+    for spec, msg in (("udp://no-such-host.invalid:9001", "cannot resolve host 'no-such-host.invalid'"),
+                      ("udp://127.0.0.1:70000", "port 1-65535")):
+        argv = ["live", "--source", f"replay:{data / 'orient.sto'}@max", "--model", str(data / "cal.osim"),
+                "--out", spec, "--out", str(out)]
+        assert main(argv) == 2
+        err = _error_line(capsys.readouterr().err)
+        assert err.startswith("imukin: error: --out") and msg in err, err
+        assert not out.exists()   # nothing ran
+
+
+def test_lsl_stream_that_never_appears_is_one_line(data, capsys):  # noqa: F811
+    from tests.conftest import require
+    require("pylsl")
+    argv = ["live", "--source", "lsl:imukin-no-such-stream", "--model", str(data / "cal.osim"), "--wait-s", "0.5"]
+    assert main(argv) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith("imukin: error: no LSL stream named 'imukin-no-such-stream' appeared within 0.5 s")
+
+
+def test_udp_port_that_receives_nothing_is_one_line(data, capsys):  # noqa: F811
+    argv = ["live", "--source", "udp://127.0.0.1:0", "--model", str(data / "cal.osim"), "--wait-s", "0.4"]
+    assert main(argv) == 2
+    err = _error_line(capsys.readouterr().err)
+    assert err.startswith("imukin: error: no packet arrived from udp://127.0.0.1:0 within 0.4 s"), err
+    assert main(argv[:-1] + ["0"]) == 2
+    assert "--wait-s 0: must be > 0" in capsys.readouterr().err

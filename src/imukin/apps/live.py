@@ -677,6 +677,11 @@ class LiveRunner:
         self.nan_row = np.full(model.compiled().n_coord, np.nan)
         self.ik = self.OrientationIK(model, self.sensors)
         self.sik = self.ik.streaming()
+        absent = [f for f in self.imu_frames if f not in names]
+        if absent:   # as imukin ik on a file without them: solved without, the coordinates they alone see held
+            self.lines.append(f"warning: the model's IMU frame(s) {', '.join(absent)} get no data from the stream"
+                              + (f"; not observed, held at the default: {', '.join(self.ik.unobserved)}"
+                                 if self.ik.unobserved else ""))
         self.filters = None
         if kind != KIND_QUAT:
             self.filters = [fusion.stream(self.settings.fusion_method, rate_hz) for _ in names]

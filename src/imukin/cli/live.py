@@ -33,9 +33,18 @@ def add_parser(sub, overwrite_help: str, json_help: str) -> None:
                                                                   "after --idle-s without data, or Ctrl-C)")
     c.add_argument("--idle-s", type=float, default=2.0, metavar="S",
                    help="stop when no packet arrived for this long [s] once data flowed (default: %(default)s)")
+    c.add_argument("--wait-s", type=float, default=10.0, metavar="S",
+                   help="give up (error, exit 2) when the source shows nothing for this long [s]: an lsl: stream "
+                        "that does not appear, a udp:// port that receives no packet; 'inf': wait for ever "
+                        "(default: %(default)s)")
     c.add_argument("--json", action="store_true", help=json_help)
     c.add_argument("--overwrite", action="store_true", help=overwrite_help)
     c.set_defaults(func=run)
+
+
+def _num(v: float):
+    """JSON has no NaN: None (no frame to measure)."""
+    return None if v != v else v
 
 
 def run(a) -> list[str]:
@@ -46,7 +55,9 @@ def run(a) -> list[str]:
         raise ConfigError(f"--duration {a.duration:g}: must be > 0 seconds")
     if not a.idle_s > 0:
         raise ConfigError(f"--idle-s {a.idle_s:g}: must be > 0 seconds")
-    settings = LiveSettings(fusion_method=a.fusion, idle_s=a.idle_s, duration_s=a.duration)
+    if not a.wait_s > 0:
+        raise ConfigError(f"--wait-s {a.wait_s:g}: must be > 0 seconds (or inf)")
+    settings = LiveSettings(fusion_method=a.fusion, idle_s=a.idle_s, duration_s=a.duration, wait_s=a.wait_s)
     stats, lines = run_live(a.source, a.model, out=a.out, predict=a.predict, settings=settings,
                             overwrite=a.overwrite, input_kind=a.input)
     if a.json:
@@ -54,7 +65,13 @@ def run(a) -> list[str]:
             print(line, file=sys.stderr)
         return [json.dumps({"frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
                             "late": stats.late, "malformed": stats.malformed, "unannounced": stats.unannounced,
-                            "unsolved": stats.unsolved, "errors": stats.errors, "dropouts": stats.dropouts,
-                            "latency_p50_ms": stats.percentile_ms(50), "latency_p99_ms": stats.percentile_ms(99),
+                            "unsolved": stats.unsolved, "errors": stats.errors, "output_errors": stats.output_errors,
+                            "dropouts": stats.dropouts,
+                            "latency_p50_ms": _num(stats.percentile_ms(50)),
+                            "latency_p99_ms": _num(stats.percentile_ms(99)),
+                            "latency_max_ms": _num(stats.percentile_ms(100)),
+                            "stages_p50_p99_ms": {k: [_num(v) for v in pq]
+                                                  for k, pq in stats.stage_percentiles_ms().items()},
+                            "x_real_time": _num(stats.x_real_time),
                             "wall_s": stats.wall_s, "stream_s": stats.stream_s, "outputs": list(a.out)})]
     return lines
