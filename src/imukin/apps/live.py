@@ -42,6 +42,9 @@ KIND_NAMES, KIND_QUAT, KIND_RAW6, KIND_RAW9, KIND_ANGLES, KIND_END = 0, 1, 2, 3,
 #: magic, version, kind, count, sequence number, timestamp [s] (little-endian, 20 bytes)
 HEADER = struct.Struct("<4sBBHId")
 _NVAL = {KIND_QUAT: 4, KIND_RAW6: 6, KIND_RAW9: 9}
+#: the record of one sensor in a data packet, per kind (made once: building a structured dtype costs more than
+#: decoding the packet)
+_REC = {k: np.dtype([("id", "<u2"), ("v", "<f4", (n,))]) for k, n in _NVAL.items()}
 #: the per-frame stages timed in :attr:`LiveStats.stage_s`: packet decoding, checks and fusion (raw input) or the
 #: quaternion checks, data rotation and IK, prediction, the sinks
 STAGES = ("decode", "fusion", "ik", "predict", "output")
@@ -121,7 +124,7 @@ def decode(buf: bytes) -> Packet:
         size = count * (2 + 4 * n)
         if len(body) != size:
             raise PacketError(f"kind {kind} with {count} sensors needs {size} payload bytes, got {len(body)}")
-        rec = np.frombuffer(body, dtype=[("id", "<u2"), ("v", "<f4", (n,))], count=count)
+        rec = np.frombuffer(body, dtype=_REC[kind], count=count)
         if not np.isfinite(t):
             raise PacketError("non-finite timestamp")
         return Packet(kind, seq, t, ids=rec["id"].astype(np.int64), values=rec["v"].astype(np.float64))

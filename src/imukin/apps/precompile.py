@@ -43,6 +43,13 @@ def precompile(fusion_methods=("imukin", "madgwick", "mahony", "ekf", "complemen
     times["marker_ik"] = time.perf_counter() - t
     if log:
         log(f"marker IK kernels: {times['marker_ik']:.1f} s")
+    t = time.perf_counter()
+    from imukin.apps.live import LiveRunner   # imukin live's per-frame kernel, run by its warm-up
+    with tempfile.TemporaryDirectory() as d:
+        LiveRunner(write_lower_limb_osim(Path(d) / "m.osim")).warm_up()
+    times["live"] = time.perf_counter() - t
+    if log:
+        log(f"live kernels: {times['live']:.1f} s")
     from imukin.fusion import fuse
     rng = np.random.default_rng(0)
     gyr = rng.normal(0.0, 0.1, (100, 3))
