@@ -788,19 +788,24 @@ class LiveRunner:
 
 def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSettings = LiveSettings(),
              overwrite: bool = False, input_kind: str = "auto", rate_hz=None,
-             on_ready=None) -> tuple[LiveStats, list[str]]:
+             on_ready=None, progress=None) -> tuple[LiveStats, list[str]]:
     """``imukin live``: run until the end packet, the idle timeout, ``settings.duration_s`` or Ctrl-C.
 
     out: sink specs (``udp://HOST:PORT``, ``lsl:NAME``, ``FILE.mot``); a .mot is written atomically at the end
     (also after Ctrl-C). on_ready(address): called once the source listens (UDP: the bound address).
+    progress: the CLI's reporter; told each phase (warming up, waiting, streaming), never per frame.
 
     Everything slow happens before the source listens: the model, the compiled IK kernels, the fusion filter
     and the predictor (torch, TorchScript's first optimising calls) are loaded and run once on dummy data, so
     the first frame costs what any other does; the objects alive then are frozen out of the garbage
     collector's sweeps (``gc.freeze``), which otherwise pause the loop for milliseconds once torch is loaded."""
+    phase = getattr(progress, "phase", lambda text: None)
     sinks = [_sink(s, overwrite) for s in out]
+    phase("loading the model" + (" and the predictor" if predict is not None else ""))
     runner = LiveRunner(model_path, settings, predict)
+    phase("warming up the kernels")
     runner.warm_up()
+    phase(f"waiting for {source}")
     src = parse_source(source, input_kind=input_kind, rate_hz=rate_hz, wait_s=settings.wait_s)
     stats = runner.stats
     t_last = None
@@ -848,6 +853,7 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
                     labels = runner.start(p.names, p.rate_hz, int(p.ids[0]))
                     for s in sinks:
                         s.start(labels)
+                    phase(f"streaming from {source} (counts in the summary at the end)")
                     t_last = clock()   # the set-up is not idle time
                 elif p.names != runner.names:
                     stats.malformed += 1   # a different announcement mid-stream: ignored, counted

@@ -59,7 +59,7 @@ def run(a) -> list[str]:
         raise ConfigError(f"--wait-s {a.wait_s:g}: must be > 0 seconds (or inf)")
     settings = LiveSettings(fusion_method=a.fusion, idle_s=a.idle_s, duration_s=a.duration, wait_s=a.wait_s)
     stats, lines = run_live(a.source, a.model, out=a.out, predict=a.predict, settings=settings,
-                            overwrite=a.overwrite, input_kind=a.input)
+                            overwrite=a.overwrite, input_kind=a.input, progress=getattr(a, "progress", None))
     if a.json:
         for line in lines:
             print(line, file=sys.stderr)
