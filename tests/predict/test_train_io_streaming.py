@@ -138,3 +138,20 @@ def test_streaming_bad_frames_and_input_rate(trials):
     np.testing.assert_array_equal(yb[1::2], ya)
     with pytest.raises(InputError, match="whole multiple"):
         StreamingPredictor(p, input_rate_hz=75.0)
+
+
+@pytest.mark.parametrize("model", ["lstm-msk", "lstm-raw", "ann-msk"])
+def test_numpy_step_equals_the_torchscript_step(trials, model):
+    """An LSTM steps in numpy by default; its predictions are the TorchScript step's (float32 rounding)."""
+    from imukin.errors import InputError
+    p = train(trials[:1], _cfg(model, max_epochs=1)).predictor
+    a, b = StreamingPredictor(p), StreamingPredictor(p, backend="torch")
+    assert (a.backend, b.backend) == ("torch" if model == "ann-msk" else "numpy", "torch")
+    x = p.features(trials[2]) if model != "lstm-raw" else trials[2].orientations(p.metadata["sensors"])
+    ya = np.stack([a.step(f) for f in x])
+    yb = np.stack([b.step(f) for f in x])
+    np.testing.assert_allclose(ya, yb, atol=1e-4, rtol=0, equal_nan=True)
+    a.reset()
+    np.testing.assert_array_equal(np.stack([a.step(f) for f in x]), ya)   # reset restarts the state
+    with pytest.raises(InputError, match="backend 'cuda'"):
+        StreamingPredictor(p, backend="cuda")
