@@ -117,7 +117,8 @@ def main():
         pdir = a.predict or make_predictor(d)
         res["predictor"] = str(a.predict) if a.predict else "lstm-msk, 200 hidden, 6 joints x 3 horizons, 100 Hz"
         runs = (("raw_vqf9d", "raw.csv", read_csv, None), ("orientations", "orient.sto", read_sto, None),
-                ("raw_vqf9d_predict", "raw.csv", read_csv, pdir), ("orientations_predict", "orient.sto", read_sto, pdir))
+                ("raw_vqf9d_predict", "raw.csv", read_csv, pdir),
+                ("orientations_predict", "orient.sto", read_sto, pdir))
         for name, f, reader, pred in runs:
             st, sent = udp_run(d, reader(d / f), d / f"{name}.mot", predict=pred)
             res[f"udp_1x_{name}"] = summary(st, sent)
