@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install browser demo test bench clean
 
 install: $(STAMP)
 
@@ -21,7 +21,12 @@ $(STAMP): pyproject.toml
 demo: install
 	$(BIN)/imukin demo
 
-test: install
+# Debian's chromium for the report's browser tests (tests/report/test_report_browser.py), from the
+# package registry; playwright drives it by its path (no browser download).
+browser:
+	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+
+test: install browser
 	$(BIN)/python -m pytest -rs  # -rs: list every skip (CI=true makes a missing reference fail)
 
 bench: install

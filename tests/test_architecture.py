@@ -31,6 +31,7 @@ LAYERS = (
     ("imukin.simulate",),
     ("imukin.validate",),
     ("imukin.predict",),
+    ("imukin.report",),
     ("imukin.workflow",),
     ("imukin.apps", "imukin.config"),
     ("imukin.cli",),

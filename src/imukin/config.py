@@ -277,9 +277,25 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
     return stages, calibrated, mot
 
 
-def run_config(path, *, overwrite: bool = False) -> list[str]:
+def _report_stage(calibrated: Path, mot: Path, odir: Path, config: Path) -> tuple[Stage, Path]:
+    """The report of the [trial] stages: ``<output dir>/report.html`` (:mod:`imukin.report`)."""
+    html = odir / "report.html"
+    err = mot.with_name(mot.stem + "_orientationErrors.sto")
+    return Stage("report", [calibrated, mot], {"report": 1}, [html],
+                 lambda: _write_report(calibrated, mot, err, odir / MANIFEST, config, html)), html
+
+
+def _write_report(model: Path, mot: Path, err: Path, record: Path, config: Path, html: Path) -> list[str]:
+    from imukin.report import ReportInputs, write_report   # lazy: plotly is read only when a report is written
+    inp = ReportInputs(model=model, motion=mot, errors=err if err.is_file() else None, run_record=record,
+                       config=config.resolve(), command=["imukin", "run", str(config)])
+    return write_report(inp, html, overwrite=True).lines[:-1]
+
+
+def run_config(path, *, overwrite: bool = False, report: bool = True) -> list[str]:
     """``imukin run CONFIG.toml``: fusion (if asked), calibration, IK ([trial]) and the optical chain ([markers]:
-    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`); resumable.
+    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`), and (``report``, with [trial]) the HTML report
+    ``<output dir>/report.html`` (:mod:`imukin.report`); resumable.
 
     ``<output dir>/imukin-run.json`` records each finished stage (digests of its inputs and
     settings, and of the outputs it wrote). A rerun skips the stages whose inputs, settings and
@@ -299,6 +315,10 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
         imu, calibrated, mot = _imu_stages(cfg, rel, odir)
         stages += imu
         tail += [f"calibrated model -> {calibrated}", f"joint angles -> {mot}"]
+        if report:
+            rst, html = _report_stage(calibrated, mot, odir, Path(path))
+            stages.append(rst)
+            tail.append(f"report -> {html}")
     plan = None
     if "markers" in cfg:
         from imukin.apps.optical import optical_stages

@@ -64,7 +64,7 @@ def test_ik_cli_method_option(tmp_path):
     from imukin.cli.main import main
     from imukin.io import read_mot
     from imukin.apps.demo import run_demo
-    run_demo(tmp_path / "d", walk_s=3.0, predict=False)
+    run_demo(tmp_path / "d", walk_s=3.0, predict=False, report=False)
     d = tmp_path / "d"
     for m in ("euler", "generalized", "riemannian"):
         assert main(["ik", "--model", str(d / "model_calibrated.osim"), "--orientations", str(d / "walk_orientations.sto"),

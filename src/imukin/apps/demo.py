@@ -9,8 +9,8 @@ trained on the walking and evaluated beside the constant-velocity baseline.
 
 Writes into the output folder (a new ``run-<time>`` subfolder when it already holds results): ``model.osim``,
 ``raw/<trial>/*.txt`` (simulated Xsens exports), ``<trial>_truth.mot``, ``<trial>_orientations.sto``,
-``model_calibrated.osim``, ``ik_<trial>.mot`` (+ ``_orientationErrors.sto``), ``joint_angles_<trial>.png``
-and ``summary.txt``.
+``model_calibrated.osim``, ``ik_<trial>.mot`` (+ ``_orientationErrors.sto``), ``joint_angles_<trial>.png``,
+``report.html`` (the walking trial against its truth, docs/report.md) and ``summary.txt``.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def forward_axis(model, sensor: str) -> str:
 
 
 def run_demo(output="imukin-demo", seed: int = 1, walk_s: float = 10.0, static_s: float = 3.0,
-             noise: str = "mems-industrial", predict: bool = True) -> list[str]:
+             noise: str = "mems-industrial", predict: bool = True, report: bool = True) -> list[str]:
     from rich.progress import Progress
 
     out = _out_dir(Path(output))
@@ -94,9 +94,17 @@ def run_demo(output="imukin-demo", seed: int = 1, walk_s: float = 10.0, static_s
     for k, j in enumerate(JOINTS):
         table.append(f"{j:<18s}" + "".join(f"{rows[n][k][1]:20.2f}{rows[n][k][2]:8.2f}" for n in rows))
     head = [f"simulated subject (seed {seed}), 8 IMUs, noise '{noise}', Xsens exports -> VQF 9D -> calibration -> IK"]
+    if report:   # the walking trial against its truth (docs/report.md)
+        from imukin.report import ReportInputs, write_report
+        rep = write_report(ReportInputs(
+            model=out / "model_calibrated.osim", motion=out / "ik_walk.mot", errors=out / "ik_walk_orientationErrors.sto",
+            reference=out / "walk_truth.mot", title="imukin demo: simulated walking (raw IMU -> VQF 9D -> IK)",
+            command=["imukin", "demo", "-o", str(output), "--seed", str(seed)],
+            settings={"static_window_s": [0.0, static_s * 0.8], "noise": noise, "seed": seed}), out / "report.html")
+        lines += rep.lines
     atomic_write_text(out / "summary.txt", "\n".join(head + lines + [""] + table + [""] + pred_lines) + "\n")
     return head + lines + ["", "joint-angle error against the truth [deg]:"] + table + [""] + pred_lines + \
-        ["", f"results in {out}/ (joint_angles_*.png, ik_*.mot, summary.txt, raw/ ...)"]
+        ["", f"results in {out}/ (" + ("report.html, " if report else "") + "joint_angles_*.png, ik_*.mot, summary.txt, raw/ ...)"]
 
 
 def _prediction(out: Path, truth, est) -> list[str]:

@@ -206,12 +206,12 @@ def cmd_ik(a):
 
 def cmd_run(a):
     from imukin.config import run_config
-    return run_config(a.config, overwrite=a.overwrite)
+    return run_config(a.config, overwrite=a.overwrite, report=not a.no_report)
 
 
 def cmd_demo(a):
     from imukin.apps.demo import run_demo
-    return run_demo(a.output, seed=a.seed)
+    return run_demo(a.output, seed=a.seed, report=not a.no_report)
 
 
 def _params(items):
@@ -430,6 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("run", help="the whole pipeline from one TOML file (docs/config.md)")
     c.add_argument("config", metavar="TOML", help="pipeline configuration (docs/config.md)")
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
+    c.add_argument("--no-report", action="store_true", help="do not write <output dir>/report.html (docs/report.md)")
     c.set_defaults(func=cmd_run)
 
     b = sub.add_parser("bench", help="benchmarks shipped with imukin")
@@ -493,6 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("demo", help="simulate a subject and run the whole pipeline on it")
     c.add_argument("-o", "--output", default="imukin-demo", metavar="DIR", help="output folder (default: %(default)s)")
     c.add_argument("--seed", type=int, default=1, metavar="N", help=_SEED)
+    c.add_argument("--no-report", action="store_true", help="do not write report.html (docs/report.md)")
     c.set_defaults(func=cmd_demo)
     c = sub.add_parser("simulate", help="virtual IMU signals (orientation, gyr, acc, mag) of a model moving as a .mot")
     c.add_argument("--model", required=True, metavar="OSIM",
@@ -516,6 +518,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from imukin.cli.markers import add_parser as add_markers_parser
     add_markers_parser(sub, _OVERWRITE, _JSON)
+    from imukin.cli.report import add_parser as add_report_parser
+    add_report_parser(sub, _OVERWRITE)
 
     pr = sub.add_parser("predict", help="motion-intention prediction (thesis ch. 4): train, evaluate, protocols")
     prs = pr.add_subparsers(dest="predict_cmd", required=True)
