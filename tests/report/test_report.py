@@ -1,0 +1,198 @@
+"""imukin report without a browser: gait events against the simulator's, the stick figure against OpenSim,
+the page's numbers against the files, and bad input (docs/report.md)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from imukin.errors import InputError, ModelError
+
+ENV_SRC = str(Path(__file__).resolve().parents[2] / "src")
+
+
+def cli(*args):
+    import os
+    p = subprocess.run([sys.executable, "-m", "imukin.cli.main", *map(str, args)], capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": ENV_SRC})
+    return p.returncode, p.stdout, p.stderr
+
+
+def page_data(html: str) -> dict:
+    m = re.search(r'<script type="application/json" id="imukin-data">(.*?)</script>', html, re.S)
+    return json.loads(m.group(1))
+
+
+# --- heel strikes: the simulator's gait phase is the reference (0 = right heel strike) ----------------------
+
+@pytest.mark.parametrize("cadence", [90.0, 110.0, 125.0])
+def test_heel_strikes_match_the_simulated_gait_phase(cadence):
+    from imukin.report import gait_cycles
+    from imukin.simulate import GaitParams
+    from imukin.simulate.gait import trial
+    p = GaitParams(cadence_steps_min=cadence, stride_cv=0.0, timing_jitter=0.0, seed=2)
+    static_s, walk_s = 1.0, 10.0
+    m = trial(static_s, walk_s, 100.0, params=p)
+    cols = {c: np.radians(m.column(c)) for c in m.labels if not c.startswith("pelvis_t")}
+    g = gait_cycles(m.time_s, cols)
+    period = 1.0 / p.stride_hz
+    for side, shift in (("r", 0.0), ("l", 0.5)):
+        truth = static_s + (np.arange(0, 20) + shift) * period
+        cyc = np.asarray(g.cycles_s[side])
+        assert len(cyc) >= int(walk_s / period) - 2            # every stride but the fade-in one
+        starts = cyc[:, 0]
+        err = np.abs(starts[:, None] - truth[None, :]).min(axis=1)
+        assert err.max() <= 0.03, (side, err.max())            # within 3 frames at 100 Hz (3 % of a cycle)
+        np.testing.assert_allclose(np.diff(cyc, axis=1).ravel(), period, atol=0.02)
+
+
+def test_no_gait_cycles_from_standing_still():
+    from imukin.report import gait_cycles
+    from imukin.simulate.gait import static_pose
+    m = static_pose(5.0, 100.0)
+    g = gait_cycles(m.time_s, {c: np.radians(m.column(c)) for c in m.labels})
+    assert g.cycles_s == {} and len(g.notes) == 2
+
+
+# --- the stick figure: body origins and IMU frames against OpenSim's forward kinematics ---------------------
+
+def test_skeleton_points_match_opensim(opensim, tmp_path):
+    from imukin.model import load_osim
+    from imukin.report import skeleton
+    from imukin.report.build import motion_q
+    from imukin.simulate import lower_limb_osim
+    from imukin.simulate.gait import trial
+    path = tmp_path / "m.osim"
+    path.write_text(lower_limb_osim(imus=True))
+    model = load_osim(path)
+    mot = trial(0.2, 2.0, 100.0)
+    q, lacking = motion_q(model, mot, "walk.mot")
+    assert lacking == []
+    frames = [30, 120, 210]
+    sk = skeleton(model, q[frames])
+    om = opensim.Model(str(path))
+    state = om.initSystem()
+    cs = om.getCoordinateSet()
+    for row, k in enumerate(frames):
+        for i, c in enumerate(model.coordinates):
+            cs.get(c.name).setValue(state, float(q[k, i]), False)
+        om.realizePosition(state)
+        for j, body in zip(sk.joints, sk.bodies):
+            v = om.getBodySet().get(body).getPositionInGround(state)
+            np.testing.assert_allclose(sk.points_m[row, j], [v.get(0), v.get(1), v.get(2)], atol=1e-9)
+        for name, (o, ax, _, _) in zip(sk.imus, sk.imu_points):
+            f = om.getComponent(f"/bodyset/{name[:-4]}/{name}")
+            v = f.getPositionInGround(state)
+            np.testing.assert_allclose(sk.points_m[row, o], [v.get(0), v.get(1), v.get(2)], atol=1e-9)
+            R = f.getTransformInGround(state).R()
+            x = np.array([R.get(r, 0) for r in range(3)])
+            np.testing.assert_allclose(sk.points_m[row, ax] - sk.points_m[row, o], 0.06 * x, atol=1e-9)
+    # every body but the root has a segment to its parent body's origin
+    assert len([s for s in sk.segments if s[1] in sk.joints]) == len(sk.bodies) - 1
+
+
+# --- the page's numbers against the files themselves ---------------------------------------------------------
+
+def _mot_columns(path: Path) -> tuple[list[str], np.ndarray]:
+    lines = path.read_text().splitlines()
+    k = next(i for i, ln in enumerate(lines) if ln.strip() == "endheader")
+    return lines[k + 1].split("\t"), np.loadtxt(lines[k + 2:], ndmin=2)
+
+
+def test_run_writes_a_report_with_the_files_numbers(run_dir):
+    res = run_dir / "res"
+    html = (res / "report.html").read_text()
+    assert not re.search(r"<script[^>]*\bsrc=|<link\b|<img\b|@import", html)  # nothing loaded from elsewhere
+    rec = json.loads((res / "imukin-run.json").read_text())
+    assert rec["stages"]["report"]["status"] == "done" and "report.html" in rec["stages"]["report"]["outputs"]
+    labels, vals = _mot_columns(res / "ik_orientations.mot")
+    d = page_data(html)
+    ids = {f["id"] for f in d["figures"]}
+    assert {f"angle-{c}" for c in labels[1:]} <= ids and "orientation-errors" in ids
+    knee = vals[:, labels.index("knee_angle_r")]
+    assert f"<td>knee_angle_r</td><td>deg</td><td>{knee.min():.2f}</td><td>{knee.max():.2f}</td>" \
+           f"<td>{knee.max() - knee.min():.2f}</td><td>0.00 … 120.00</td>" in html
+    el, ev = _mot_columns(res / "ik_orientations_orientationErrors.sto")
+    rms = np.degrees(np.sqrt(np.mean(ev[:, el.index("tibia_l_imu")] ** 2)))
+    assert f"<td>tibia_l_imu</td><td>{rms:.3f}</td>" in html
+    assert "static window</td><td>0.000 – 0.800 s" in html and "run.toml" in html
+    # the 3-D data: the frames of the .mot decimated to at most 50 Hz, each with every point
+    a = d["anim"]
+    assert len(a["t"]) == len(range(0, vals.shape[0], 2)) and len(a["points"][0]) % 3 == 0
+    assert len(a["imus"]) == 8
+
+
+def test_report_command_on_a_run_folder_with_reference(run_dir, tmp_path):
+    out = tmp_path / "r.html"
+    code, so, e = cli("report", run_dir / "res", "-o", out, "--reference", run_dir / "truth.mot")
+    assert code == 0, e
+    html = out.read_text()
+    d = page_data(html)
+    assert any(f["id"] == "ba-knee_angle_r" for f in d["figures"]) and "Bland" in html
+    assert "gait cycles: r" in so and f"report -> {out}" in so
+
+
+# --- bad input -----------------------------------------------------------------------------------------------
+
+def test_folder_with_nothing_imukin_wrote(tmp_path):
+    (tmp_path / "notes.txt").write_text("x")
+    code, _, e = cli("report", tmp_path, "-o", tmp_path / "r.html")
+    assert code == 2 and "holds no imukin results" in e and "--model" in e and "Traceback" not in e
+    assert not (tmp_path / "r.html").exists()
+    code, _, e = cli("report", tmp_path / "nope", "-o", tmp_path / "r.html")
+    assert code == 2 and "results folder not found" in e
+
+
+def test_motion_with_coordinates_the_model_lacks(run_dir, tmp_path):
+    from imukin.report import ReportInputs, build_report
+    res = run_dir / "res"
+    text = (res / "ik_orientations.mot").read_text().replace("knee_angle_r", "knee_r_flex").replace(
+        "ankle_angle_l", "ankle_l_flex")
+    bad = tmp_path / "bad.mot"
+    bad.write_text(text)
+    with pytest.raises(ModelError, match="2 column.* knee_r_flex, ankle_l_flex"):
+        build_report(ReportInputs(model=res / "model_calibrated.osim", motion=bad))
+    code, _, e = cli("report", "--model", res / "model_calibrated.osim", "--motion", bad, "-o", tmp_path / "r.html")
+    assert code == 2 and "knee_r_flex" in e and not (tmp_path / "r.html").exists()
+
+
+def test_existing_output_is_kept_without_overwrite(run_dir, tmp_path):
+    out = tmp_path / "r.html"
+    out.write_text("mine")
+    code, _, e = cli("report", run_dir / "res", "-o", out)
+    assert code == 2 and "--overwrite" in e and out.read_text() == "mine"
+    code, _, e = cli("report", run_dir / "res", "-o", out, "--overwrite")
+    assert code == 0, e
+    assert out.read_text().startswith("<!DOCTYPE html>") and sorted(p.name for p in tmp_path.iterdir()) == ["r.html"]
+    code, _, e = cli("report", run_dir / "res", "-o", tmp_path / "r.png")
+    assert code == 2 and ".html" in e
+
+
+def test_unfinished_run_record(tmp_path):
+    (tmp_path / "imukin-run.json").write_text(json.dumps({"version": 1, "config": "c.toml", "stages": {
+        "calibration": {"status": "done", "outputs": {"m_calibrated.osim": "x"}},
+        "ik": {"status": "started", "outputs": {"ik_a.mot": None}}}}))
+    from imukin.report import find_results
+    with pytest.raises(InputError, match="no finished calibration and IK stage"):
+        find_results(tmp_path)
+    (tmp_path / "imukin-run.json").write_text("{not json")
+    with pytest.raises(InputError, match="unreadable run record"):
+        find_results(tmp_path)
+
+
+def test_run_without_report(run_dir, tmp_path):
+    import shutil
+    shutil.copytree(run_dir / "res", tmp_path / "res")
+    (tmp_path / "res" / "report.html").unlink()
+    cfg = tmp_path / "run.toml"
+    cfg.write_text((run_dir / "run.toml").read_text().replace('"model.osim"', f'"{run_dir / "model.osim"}"')
+                   .replace('"sim/', f'"{run_dir}/sim/'))
+    code, so, e = cli("run", cfg, "--no-report")
+    assert code == 0, e
+    assert not (tmp_path / "res" / "report.html").exists() and "report ->" not in so
