@@ -378,7 +378,7 @@ def test_run_with_fusion_redoes_every_stage_after_a_changed_input(trial, tmp_pat
                    '[fusion]\nmethod = "vqf"\n[output]\ndir = "res"\n')
     code, so, e = cli("run", cfg)
     assert code == 0, e
-    assert list(_stages(so)) == ["fusion", "calibration", "ik"]
+    assert list(_stages(so)) == ["fusion", "calibration", "ik", "report"]
     code, so, _ = cli("run", cfg)
     assert code == 0 and all(v.startswith("skipped") for v in _stages(so).values())
     lines = raw.read_text().splitlines()  # one sample of one channel changed: the whole chain is redone

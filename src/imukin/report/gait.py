@@ -85,7 +85,7 @@ def gait_cycles(time_s: np.ndarray, columns: dict[str, np.ndarray]) -> GaitCycle
         keep = (d >= STRIDE_RANGE_S[0]) & (d <= STRIDE_RANGE_S[1])
         if keep.any():
             med = float(np.median(d[keep]))
-            keep &= np.abs(d - med) <= 0.35 * med   # a pause or a turn is not a stride
+            keep &= np.abs(d - med) <= 0.2 * med   # a pause, a turn or the first step is not a stride
         cyc = [(float(hs[i]), float(hs[i + 1])) for i in np.flatnonzero(keep)]
         if len(cyc) >= 2:
             g.cycles_s[s] = cyc
