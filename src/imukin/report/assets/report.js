@@ -37,7 +37,7 @@
         xaxis: { range: r[0], title: { text: "forward [m]" } }, yaxis: { range: r[1], title: { text: "left [m]" } },
         zaxis: { range: r[2], title: { text: "up [m]" } }, aspectmode: "manual",
         aspectratio: { x: ext[0] / m * 1.5, y: ext[1] / m * 1.5, z: ext[2] / m * 1.5 },
-        camera: { eye: { x: 0.95, y: -1.1, z: 0.35 }, up: { x: 0, y: 0, z: 1 } }
+        camera: { eye: { x: 1.2, y: -1.35, z: 0.45 }, up: { x: 0, y: 0, z: 1 } }
       }
     };
     var play = document.getElementById("play"), speed = document.getElementById("speed");
