@@ -196,3 +196,26 @@ def test_run_without_report(run_dir, tmp_path):
     code, so, e = cli("run", cfg, "--no-report")
     assert code == 0, e
     assert not (tmp_path / "res" / "report.html").exists() and "report ->" not in so
+
+
+def test_marker_errors_and_missing_coordinates(run_dir, tmp_path):
+    from imukin.report import ReportInputs, build_report
+    res = run_dir / "res"
+    t = np.arange(50) / 100.0
+    rms = 0.004 + 0.001 * np.sin(t * 7)
+    (tmp_path / "ik_marker_errors.sto").write_text(
+        "Marker Errors from IK\nversion=1\nnRows=50\nnColumns=4\ninDegrees=no\nendheader\n"
+        "time\ttotal_squared_error\tmarker_error_RMS\tmarker_error_max\n"
+        + "".join(f"{a:.2f}\t{30 * r * r:.8f}\t{r:.8f}\t{2 * r:.8f}\n" for a, r in zip(t, rms)))
+    labels, vals = _mot_columns(res / "ik_orientations.mot")
+    keep = [k for k, c in enumerate(labels) if c not in ("lumbar_bending", "lumbar_rotation")]
+    short = tmp_path / "short.mot"
+    head = (res / "ik_orientations.mot").read_text().split("endheader")[0] + "endheader\n"
+    short.write_text(head + "\t".join(labels[k] for k in keep) + "\n"
+                     + "".join("\t".join(f"{v:.8f}" for v in row[keep]) + "\n" for row in vals))
+    rep = build_report(ReportInputs(model=res / "model_calibrated.osim", motion=short,
+                                    marker_errors=tmp_path / "ik_marker_errors.sto"))
+    assert "marker-errors" in rep.figure_ids
+    assert f"<td>marker_error_RMS</td><td>{rms.mean():.4f}</td><td>{rms.max():.4f}</td>" in rep.html
+    assert any(ln.endswith("shown at their defaults: lumbar_bending, lumbar_rotation") for ln in rep.lines)
+    assert "angle-lumbar_bending" not in rep.figure_ids and "orientation-errors" not in rep.figure_ids

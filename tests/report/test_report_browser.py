@@ -89,8 +89,9 @@ def test_report_renders_and_plays_in_chromium(report_file, tmp_path):
             view = page.locator("#view3d")
             before = view.screenshot()
             assert coloured(before) > 200
-            page.click("#play")
-            page.wait_for_function("window.imukinReport.frame > 10", timeout=TIMEOUT_MS)
+            page.select_option("#speed", "2")
+            page.click("#play")   # past the standing second, into the walking
+            page.wait_for_function("window.imukinReport.frame > window.imukinReport.frames / 2", timeout=TIMEOUT_MS)
             page.click("#play")   # pause
             page.wait_for_timeout(300)
             after = view.screenshot()
