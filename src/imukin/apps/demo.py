@@ -97,14 +97,16 @@ def run_demo(output="imukin-demo", seed: int = 1, walk_s: float = 10.0, static_s
     if report:   # the walking trial against its truth (docs/report.md)
         from imukin.report import ReportInputs, write_report
         rep = write_report(ReportInputs(
-            model=out / "model_calibrated.osim", motion=out / "ik_walk.mot", errors=out / "ik_walk_orientationErrors.sto",
+            model=out / "model_calibrated.osim", motion=out / "ik_walk.mot",
+            errors=out / "ik_walk_orientationErrors.sto",
             reference=out / "walk_truth.mot", title="imukin demo: simulated walking (raw IMU -> VQF 9D -> IK)",
             command=["imukin", "demo", "-o", str(output), "--seed", str(seed)],
             settings={"static_window_s": [0.0, static_s * 0.8], "noise": noise, "seed": seed}), out / "report.html")
         lines += rep.lines
     atomic_write_text(out / "summary.txt", "\n".join(head + lines + [""] + table + [""] + pred_lines) + "\n")
     return head + lines + ["", "joint-angle error against the truth [deg]:"] + table + [""] + pred_lines + \
-        ["", f"results in {out}/ (" + ("report.html, " if report else "") + "joint_angles_*.png, ik_*.mot, summary.txt, raw/ ...)"]
+        ["", f"results in {out}/ (" + ("report.html, " if report else "")
+         + "joint_angles_*.png, ik_*.mot, summary.txt, raw/ ...)"]
 
 
 def _prediction(out: Path, truth, est) -> list[str]:

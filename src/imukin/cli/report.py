@@ -27,8 +27,9 @@ def add_parser(sub, overwrite_help: str) -> None:
                                                    "or beside --motion)")
     c.add_argument("--reference", metavar="FILE", help="reference joint angles (.mot/.sto/.csv): adds the "
                                                        "validation tables and Bland–Altman plots (default: none)")
-    c.add_argument("--marker-errors", metavar="STO", help="marker IK errors (.sto, e.g. OpenSim's "
-                                                          "_ik_marker_errors.sto) (default: none)")
+    c.add_argument("--marker-errors", metavar="STO", help="marker IK errors (.sto: `imukin ik --markers`'s "
+                                                          "<name>_marker_errors.sto, OpenSim's _ik_marker_errors.sto) "
+                                                          "(default: the one beside --motion, if any)")
     c.add_argument("--title", metavar="TEXT", help="page title (default: from the motion's name)")
     c.add_argument("--overwrite", action="store_true", help=overwrite_help)
     c.set_defaults(func=run)
@@ -56,7 +57,12 @@ def run(a) -> list[str]:
         beside = inp.motion.with_name(inp.motion.stem + "_orientationErrors.sto")
         inp.errors = beside if beside.is_file() else None
     inp.reference = Path(a.reference) if a.reference else None
-    inp.marker_errors = Path(a.marker_errors) if a.marker_errors else None
+    if a.marker_errors:
+        inp.marker_errors = Path(a.marker_errors)
+    else:   # a marker run: <stem>_marker_errors.sto (imukin ik --markers), _ik_marker_errors.sto (OpenSim)
+        found = [p for p in (inp.motion.with_name(inp.motion.stem + "_marker_errors.sto"),
+                             inp.motion.with_name(inp.motion.stem + "_ik_marker_errors.sto")) if p.is_file()]
+        inp.marker_errors = found[0] if found else None
     inp.title = a.title
     inp.command = ["imukin"] + sys.argv[1:] if sys.argv and "report" in sys.argv else ["imukin", "report"]
     return write_report(inp, out, overwrite=a.overwrite).lines
