@@ -87,15 +87,21 @@ def test_report_renders_and_plays_in_chromium(report_file, tmp_path):
             assert bad == [], bad
             # the 3-D view: coloured IMU axes drawn; play, pause, and the picture has moved
             view = page.locator("#view3d")
+            page.wait_for_timeout(1000)   # the first WebGL frame composited
             before = view.screenshot()
             assert coloured(before) > 200
             page.select_option("#speed", "2")
             page.click("#play")   # past the standing second, into the walking
             page.wait_for_function("window.imukinReport.frame > window.imukinReport.frames / 2", timeout=TIMEOUT_MS)
             page.click("#play")   # pause
-            page.wait_for_timeout(300)
-            after = view.screenshot()
-            assert changed(before, after) > 200
+            page.wait_for_function("!window.imukinReport.busy", timeout=TIMEOUT_MS)
+            moved = 0
+            for _ in range(60):   # software WebGL on a loaded machine: the new frame may take a while to show
+                page.wait_for_timeout(500)
+                moved = changed(before, view.screenshot())
+                if moved > 200:
+                    break
+            assert moved > 200, f"the 3-D view did not change after playing ({moved} pixels)"
             frame = page.evaluate("window.imukinReport.frame")
             page.wait_for_timeout(500)
             assert page.evaluate("window.imukinReport.frame") == frame      # paused stays put

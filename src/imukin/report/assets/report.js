@@ -51,12 +51,12 @@
     }
     function show(k) {
       if (k === api.frame || busy) return;
-      busy = true;
+      busy = api.busy = true;
       var t = lines3d(A, k);
       api.frame = k; scrub.value = k; clock.textContent = A.t[k].toFixed(2) + " s";
       Plotly.restyle(div, { x: t.map(function (a) { return a.x; }), y: t.map(function (a) { return a.y; }),
-        z: t.map(function (a) { return a.z; }) }, [0, 1, 2, 3, 4]).then(function () { busy = false; },
-        function (e) { busy = false; console.error(e); });
+        z: t.map(function (a) { return a.z; }) }, [0, 1, 2, 3, 4]).then(function () { busy = api.busy = false; },
+        function (e) { busy = api.busy = false; console.error(e); });
     }
     function tick(ts) {
       if (!playing) return;
