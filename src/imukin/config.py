@@ -315,10 +315,6 @@ def run_config(path, *, overwrite: bool = False, report: bool = True) -> list[st
         imu, calibrated, mot = _imu_stages(cfg, rel, odir)
         stages += imu
         tail += [f"calibrated model -> {calibrated}", f"joint angles -> {mot}"]
-        if report:
-            rst, html = _report_stage(calibrated, mot, odir, Path(path))
-            stages.append(rst)
-            tail.append(f"report -> {html}")
     plan = None
     if "markers" in cfg:
         from imukin.apps.optical import optical_stages
@@ -329,6 +325,10 @@ def run_config(path, *, overwrite: bool = False, report: bool = True) -> list[st
             raise ConfigError(f"[trial] and [markers] would write the same file(s): {', '.join(clash)}", path=path,
                               hint="give them different trial names, or run them with different [output] dir")
         stages += plan.stages
+    if report and "trial" in cfg:   # last: it reads the run record of the stages before it
+        rst, html = _report_stage(calibrated, mot, odir, Path(path))
+        stages.append(rst)
+        tail.append(f"report -> {html}")
     lines, man = run_stages(stages, odir, path, overwrite=overwrite, rerun=f"imukin run {path}")
     if plan is not None:
         from imukin.apps.optical import optical_summary, summary_lines

@@ -262,7 +262,7 @@ def test_run_config_with_trial_and_markers_runs_both(tmp_path):
     rc, so, se = run("run", cfg)
     assert rc == 0, se
     got = [ln.split("]")[0][1:] for ln in so.splitlines() if ln.startswith("[")]
-    assert got == ["calibration", "ik", "marker-ik"], got
+    assert got == ["calibration", "ik", "marker-ik", "report"], got
     res = tmp_path / "results"
     assert (res / "ik_orientations.mot").is_file() and (res / "subject01_walk1_ik.mot").is_file()
     assert "calibrated model ->" in so and "summary:" in so
