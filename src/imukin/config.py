@@ -294,8 +294,9 @@ def _write_report(model: Path, mot: Path, err: Path, record: Path, config: Path,
 
 def run_config(path, *, overwrite: bool = False, report: bool = True) -> list[str]:
     """``imukin run CONFIG.toml``: fusion (if asked), calibration, IK ([trial]) and the optical chain ([markers]:
-    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`), and (``report``, with [trial]) the HTML report
-    ``<output dir>/report.html`` (:mod:`imukin.report`); resumable.
+    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`), and (``report``) the HTML reports
+    ``<output dir>/report.html`` (:mod:`imukin.report`; with both [trial] and [markers], the optical chain's is
+    ``markers_report.html``); resumable.
 
     ``<output dir>/imukin-run.json`` records each finished stage (digests of its inputs and
     settings, and of the outputs it wrote). A rerun skips the stages whose inputs, settings and
@@ -318,7 +319,9 @@ def run_config(path, *, overwrite: bool = False, report: bool = True) -> list[st
     plan = None
     if "markers" in cfg:
         from imukin.apps.optical import optical_stages
-        plan = optical_stages(_markers_settings(cfg["markers"], rel), odir)
+        # the optical chain's own report: report.html, or markers_report.html beside the [trial]'s report.html
+        html = None if not report else "markers_report.html" if "trial" in cfg else "report.html"
+        plan = optical_stages(_markers_settings(cfg["markers"], rel), odir, report=html)
         imu_outputs = {q.name for st in stages for q in st.outputs}
         clash = [p.name for st in plan.stages for p in st.outputs if p.name in imu_outputs]
         if clash:

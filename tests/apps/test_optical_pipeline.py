@@ -22,7 +22,7 @@ GAIT = SHARED / "gait2354"
 SEGMENTS = ROOT / "docs" / "segments_gait2354.toml"
 FILES = ("gait2354_simbody.osim", "gait2354_Scale_MarkerSet.xml", "subject01_Setup_Scale.xml",
          "subject01_Setup_IK.xml", "subject01_static.trc", "subject01_walk1.trc")
-STAGES = ("fill-static", "scale", "fill-trial", "marker-ik")
+STAGES = ("fill-static", "scale", "fill-trial", "marker-ik", "report")   # report: report.html (docs/report.md)
 SHIPPED_RMS_DEG, SHIPPED_MAX_DEG = 0.05, 0.2   # issue 11's tolerance for the walk IK vs subject01_walk1_ik.mot
 
 
@@ -108,6 +108,51 @@ def test_summary_and_json(chain):
     for k in ("summary:", "markers used in the IK", "marker error RMS", "coordinates at a limit", "scaled model ->"):
         assert k in se, k
     assert [ln.split("]")[0][1:] for ln in se.splitlines() if ln.startswith("[")] == list(STAGES)
+
+
+def test_report_of_the_chain(chain):
+    """report.html: OpenSim's scale factors (its subject01_scaleSet_applied.xml), the marker error of the errors
+    file, the scaled model's markers in the 3-D view, no IMU or calibration section."""
+    import re
+    out = chain["out"]
+    html = (out / "report.html").read_text()
+    assert chain["json"]["report"] == str(out / "report.html")
+    assert not re.search(r"<script[^>]*\bsrc=|<link\b|<img\b", html)   # offline
+    ref = {}
+    for m in re.finditer(r"<Scale>\s*<scales>([^<]+)</scales>\s*<segment>([^<]+)</segment>",
+                         (GAIT / "subject01_scaleSet_applied.xml").read_text()):
+        ref[m.group(2).strip()] = [float(v) for v in m.group(1).split()]
+    got = {m.group(1): [float(m.group(k)) for k in (2, 3, 4)] for m in re.finditer(
+        r"<tr><td>(\w+)</td><td>([\d.]+)</td><td>([\d.]+)</td><td>([\d.]+)</td></tr>",
+        html[html.index('<section id="scaling">'):])}
+    bodies = [b for b in ref if b != "ground"]
+    assert set(got) == set(bodies)
+    for b in bodies:
+        np.testing.assert_allclose(got[b], ref[b], atol=2e-4, err_msg=b)   # 4 decimals shown
+    err = read_mot(out / "subject01_ik_marker_errors.sto")
+    d = json.loads(re.search(r'id="imukin-data">(.*?)</script>', html, re.S).group(1))
+    fig = next(f for f in d["figures"] if f["id"] == "marker-errors")
+    np.testing.assert_allclose(fig["data"][0]["y"], 1e3 * err.values[:, err.labels.index("marker_error_RMS")],
+                               atol=1e-4)
+    mot = read_mot(out / "subject01_walk1_ik.mot")
+    assert {f"angle-{c}" for c in mot.labels} <= {f["id"] for f in d["figures"]}
+    scaled = load_osim(out / "subject01_simbody.osim")
+    assert d["anim"]["markers"] == [m.name for m in scaled.markers] and d["anim"]["imus"] == []
+    assert len(d["anim"]["t"]) == len(range(0, mot.time_s.size, 2))   # 60 Hz shown at <= 50 Hz: every 2nd frame
+    for k in ("Marker IK error", "Gap filling", "Scaling", "subject01_walk1_ik.mot", "measurement"):
+        assert k in html, k
+    assert 'id="calibration"' not in html and 'id="errors"' not in html
+
+
+def test_no_report(tmp_path):
+    d = tmp_path / "s"
+    d.mkdir()
+    for f in ("subject01_simbody.osim", "subject01_Setup_IK.xml", "subject01_walk1.trc"):
+        shutil.copy(need(GAIT / f), d / f)
+    rc, so, se = run("opensim", "pipeline", "--ik", d / "subject01_Setup_IK.xml", "-o", tmp_path / "o", "--fill",
+                     "none", "--no-report")
+    assert rc == 0, se
+    assert not (tmp_path / "o" / "report.html").exists() and "report ->" not in so and "[report]" not in so
 
 
 def test_plot_exists_and_is_not_blank(chain):
@@ -198,6 +243,13 @@ def test_gaps_are_filled_and_reported_by_method(tmp_path):
     got = {(g["marker"], g["n_frames"], g["method"]) for g in rep["gaps"]}
     assert got == {("R.Thigh.Front", 10, "spline"), ("R.Heel", 60, "rigid")}
     assert "trial: subject01_walk1.trc: 2 gap(s); filled spline 1, rigid 1" in se
+    # the report lists the gaps by method and each gap (the cuts made above)
+    html = (out / "report.html").read_text()
+    trial_part = html[html.index("<h3>trial: subject01_walk1.trc</h3>"):]
+    assert "<td>spline</td><td>1</td>" in trial_part and "<td>rigid</td><td>1</td>" in trial_part
+    a, b = CUT_WALK["R.Heel"]
+    assert f"<td>R.Heel</td><td>{a + 1}–{b}</td><td>60</td>" in trial_part   # TRC frame numbers start at 1
+    assert "gaps filled: 3 in 2 trial(s)" in se
     # the filled trial the IK read is the withheld truth within the fill's accuracy (docs/markers.md)
     filled = read_trc(out / "subject01_walk1_filled.trc")
     for nm, (a, b) in CUT_WALK.items():
@@ -262,10 +314,12 @@ def test_run_config_with_trial_and_markers_runs_both(tmp_path):
     rc, so, se = run("run", cfg)
     assert rc == 0, se
     got = [ln.split("]")[0][1:] for ln in so.splitlines() if ln.startswith("[")]
-    assert got == ["calibration", "ik", "marker-ik", "report"], got
+    assert got == ["calibration", "ik", "marker-ik", "markers-report", "report"], got   # two reports, two names
     res = tmp_path / "results"
     assert (res / "ik_orientations.mot").is_file() and (res / "subject01_walk1_ik.mot").is_file()
     assert "calibrated model ->" in so and "summary:" in so
+    assert "Orientation error of the IK fit" in (res / "report.html").read_text()
+    assert "Marker IK error" in (res / "markers_report.html").read_text()
 
 
 # ------------------------------------------------------------------------------------------------ bad input

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from imukin.cli.main import is_progress_line
 from imukin.errors import InputError, ModelError
 
 ENV_SRC = str(Path(__file__).resolve().parents[2] / "src")
@@ -216,6 +217,119 @@ def test_marker_errors_and_missing_coordinates(run_dir, tmp_path):
     rep = build_report(ReportInputs(model=res / "model_calibrated.osim", motion=short,
                                     marker_errors=tmp_path / "ik_marker_errors.sto"))
     assert "marker-errors" in rep.figure_ids
-    assert f"<td>marker_error_RMS</td><td>{rms.mean():.4f}</td><td>{rms.max():.4f}</td>" in rep.html
+    mm = 1e3 * rms   # shown in mm: mean over frames, RMS over frames, max
+    assert f"<td>marker_error_RMS</td><td>mm</td><td>{mm.mean():.3f}</td><td>{np.sqrt(np.mean(mm ** 2)):.3f}</td>" \
+           f"<td>{mm.max():.3f}</td><td>0</td>" in rep.html
+    fig = next(f for f in page_data(rep.html)["figures"] if f["id"] == "marker-errors")
+    assert [tr["name"] for tr in fig["data"]] == ["RMS", "max"]   # total_squared_error [m²]: table only
+    np.testing.assert_allclose(fig["data"][1]["y"], 2 * mm, atol=1e-4)
     assert any(ln.endswith("shown at their defaults: lumbar_bending, lumbar_rotation") for ln in rep.lines)
     assert "angle-lumbar_bending" not in rep.figure_ids and "orientation-errors" not in rep.figure_ids
+
+
+# --- the calibration summary: the movement refinement from the calibrated model's record ---------------------
+
+def test_calibration_shows_the_movement_refinement(run_dir, tmp_path):
+    import html as H
+
+    from imukin.model import read_calibration_record
+    res = run_dir / "res"
+    page = (res / "report.html").read_text()
+    ref = read_calibration_record(res / "model_calibrated.osim")["refinement"]   # imukin run refines by default
+    cal = page[page.index('<section id="calibration">'):page.index('<section id="provenance">')]
+    w = ref["window_s"]
+    assert f"Applied over {w[0]:.2f}–{w[1]:.2f} s ({ref['n_frames']} frames" in cal
+    assert f"{ref['residual_before_deg']:.3f} → {ref['residual_after_deg']:.3f} deg" in cal
+    assert len(ref["sensors"]) == 8
+    for name, v in ref["sensors"].items():
+        assert (f"<td>{name}</td><td>{'refined' if v['refined'] else 'kept'}</td><td>{v['angle_deg']:.2f}</td>"
+                in cal), name
+        assert f"<td>{v['observed_dof']} of 3</td><td>{H.escape(v['reason'])}</td>" in cal, name
+    for j in ref["joints"]:
+        assert f"<td>{j['name']}</td>" in cal
+    # a model calibrated without the refinement says so
+    text = (res / "model_calibrated.osim").read_text()
+    start = text.index("<!-- imukin-calibration")
+    end = text.index("-->", start)
+    rec = json.loads(text[start + len("<!-- imukin-calibration"):end].replace("-\\u002d", "--"))
+    rec.pop("refinement")
+    (tmp_path / "m.osim").write_text(text[:start] + "<!-- imukin-calibration " + json.dumps(rec).replace("--", "-\\u002d")
+                                      + " " + text[end:])
+    from imukin.report import ReportInputs, build_report
+    rep = build_report(ReportInputs(model=tmp_path / "m.osim", motion=res / "ik_orientations.mot"))
+    assert "Movement refinement</h3><p>None: the mountings are the static calibration" in rep.html
+
+
+# --- imukin validate's results in the report -----------------------------------------------------------------
+
+def test_validate_results_are_found_and_shown(run_dir, tmp_path):
+    """`imukin validate` (offset mean) into a subfolder; `imukin report` finds its comparison.json and shows the
+    same numbers (the defaults, offset none, would give others); --validation names one."""
+    import shutil
+    res = tmp_path / "res"
+    shutil.copytree(run_dir / "res", res)
+    code, so, e = cli("validate", res / "ik_orientations.mot", run_dir / "truth.mot", "-o", res / "validation",
+                      "--offset", "mean", "--no-plots")
+    assert code == 0, e
+    comp = json.loads((res / "validation" / "comparison.json").read_text())
+    code, so, e = cli("report", res, "-o", tmp_path / "r.html")
+    assert code == 0, e
+    html = (tmp_path / "r.html").read_text()
+    assert "comparison.json (imukin validate)" in html and "offset mean" in html
+    for c in comp["coordinates"]:
+        row = (f"<td>{c['name']}</td><td>{c['unit']}</td><td>{c['n_frames']}</td><td>{c['rmse']:.2f}</td>"
+               f"<td>{c['bias']:.2f}</td>")
+        assert row in html, row
+    ids = {f["id"] for f in page_data(html)["figures"]}
+    assert {f"ba-{c['name']}" for c in comp["coordinates"]} <= ids
+    # the same through --validation, from a folder that does not hold it
+    code, so, e = cli("report", "--model", res / "model_calibrated.osim", "--motion", res / "ik_orientations.mot",
+                      "--validation", res / "validation" / "comparison.json", "-o", tmp_path / "r2.html")
+    assert code == 0, e
+    knee = next(c for c in comp["coordinates"] if c["name"] == "knee_angle_r")
+    assert f"<td>knee_angle_r</td><td>deg</td><td>{knee['n_frames']}</td><td>{knee['rmse']:.2f}</td>" in \
+        (tmp_path / "r2.html").read_text()
+
+
+def test_bad_validation_file(run_dir, tmp_path):
+    bad = tmp_path / "comparison.json"
+    bad.write_text('{"test": "x.mot"}')
+    res = run_dir / "res"
+    code, so, e = cli("report", res, "--validation", bad, "-o", tmp_path / "r.html")
+    err = [ln for ln in e.splitlines() if not is_progress_line(ln)]
+    assert code == 2 and len(err) == 1 and "not an `imukin validate` comparison.json (no 'sync' entry)" in err[0] \
+        and str(bad) in err[0], e
+    code, so, e = cli("report", res, "--validation", bad, "--reference", run_dir / "truth.mot", "-o", tmp_path / "r.html")
+    err = [ln for ln in e.splitlines() if not is_progress_line(ln)]
+    assert code == 2 and len(err) == 1 and "not both" in err[0], e
+    assert not (tmp_path / "r.html").exists()
+
+
+# --- the model's markers in the 3-D view, against OpenSim ----------------------------------------------------
+
+def test_skeleton_markers_match_opensim(opensim):
+    from tests.conftest import SHARED, need
+
+    from imukin.io import read_mot
+    from imukin.model import load_osim
+    from imukin.report import skeleton
+    from imukin.report.build import motion_q
+    path = need(SHARED / "gait2354" / "subject01_simbody.osim")
+    model = load_osim(path)
+    mot = read_mot(need(SHARED / "gait2354" / "subject01_walk1_ik.mot"))
+    q, _ = motion_q(model, mot, "walk1_ik.mot")
+    frames = [0, 40, 72]
+    sk = skeleton(model, q[frames])
+    assert len(sk.markers) == len(model.markers) == 39
+    om = opensim.Model(str(path))
+    state = om.initSystem()
+    cs = om.getCoordinateSet()
+    ms = om.getMarkerSet()
+    for row, k in enumerate(frames):
+        for i, c in enumerate(model.coordinates):
+            cs.get(c.name).setValue(state, float(q[k, i]), False)
+        om.realizePosition(state)
+        for name, pi in zip(sk.markers, sk.marker_points):
+            v = ms.get(name).getLocationInGround(state)
+            np.testing.assert_allclose(sk.points_m[row, pi], [v.get(0), v.get(1), v.get(2)], atol=1e-9,
+                                       err_msg=name)

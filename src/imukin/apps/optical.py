@@ -74,6 +74,7 @@ class OpticalPlan:
     plot: Path
     summary: Path
     fill_reports: dict[str, Path] = field(default_factory=dict)   # "static" / "trial" -> gaps JSON
+    report: Path | None = None   # the HTML report (imukin.report), None without one
 
 
 @dataclass
@@ -147,9 +148,24 @@ def _in(odir: Path, p: Path | None) -> Path | None:
     return None if p is None else odir / Path(p).name
 
 
-def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None) -> OpticalPlan:
+def _report_stage(odir: Path, html: Path, inputs: list[Path]) -> Stage:
+    """The chain's HTML report (:mod:`imukin.report`): joint angles, marker error per frame, gaps filled by
+    method, scale factors, the scaled model moving in 3-D; read from the run record the stages before wrote."""
+    def run() -> list[str]:
+        from imukin.report import find_results, write_report   # lazy: plotly is read only for a report
+        inp = find_results(odir, chain="markers")
+        rec = json.loads((odir / "imukin-run.json").read_text())
+        cfg = str(rec.get("config", ""))
+        inp.command = cfg.split() if cfg.startswith("imukin ") else ["imukin", "run", cfg]
+        return write_report(inp, html, overwrite=True).lines[:-1]   # 'report ->' is in the summary
+    return Stage("report" if html.name == "report.html" else html.stem.replace("_", "-"), inputs, {"report": 1},
+                 [html], run)
+
+
+def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None,
+                   report: str | None = None) -> OpticalPlan:
     """The stages of the chain into ``odir`` (nothing run, nothing written; ``progress``: the CLI's reporter,
-    given to the IK). Every input is checked first:
+    given to the IK; ``report``: the HTML report's file name in ``odir``, a last stage). Every input is checked first:
     files exist, the setups read, the fill settings are valid, and the IK's marker tasks name markers of the
     model and of the trial (closest names otherwise), so a bad input is refused before any stage runs."""
     from imukin.io.marker_setup import MarkerIKSetup, read_ik_task_set, read_marker_ik_setup
@@ -332,13 +348,19 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
 
     iset = {"time_range": [float(x) for x in run_ik.time_range], "mot": mot.name}
     stages.append(Stage("marker-ik", ik_inputs, iset, ik_outs, do_ik))
+    html = None
+    if report is not None:
+        html = odir / report
+        made = [p for st in stages for p in st.outputs if p.suffix in (".mot", ".sto", ".json", ".xml")
+                or p == final_model]
+        stages.append(_report_stage(odir, html, [ik_model_path] + made))
     seen: dict[str, str] = {}
     for st in stages:   # two stages writing one file would overwrite each other's output
         for p in st.outputs:
             if seen.setdefault(p.name, st.name) != st.name:
                 raise ConfigError(f"stages {seen[p.name]} and {st.name} would both write {p.name} in {odir}",
                                   hint="give the trials (or the setups' output files) different names")
-    return OpticalPlan(stages, final_model, mot, errors, plot, summary, reports)
+    return OpticalPlan(stages, final_model, mot, errors, plot, summary, reports, html)
 
 
 def _nan(x) -> float | None:
@@ -380,7 +402,8 @@ def optical_summary(plan: OpticalPlan) -> dict:
             "marker_errors": str(plan.errors), "plot": str(plan.plot), "summary": str(plan.summary),
             "markers_used": ik["markers"], "frames": ik["frames"], "gaps": gaps,
             "marker_error_rms_m": ik["marker_error_rms_m"], "marker_error_max_m": ik["marker_error_max_m"],
-            "at_limits": ik["at_limits"], "unobserved": ik["unobserved"]}
+            "at_limits": ik["at_limits"], "unobserved": ik["unobserved"],
+            "report": str(plan.report) if plan.report else None}
 
 
 def summary_lines(sm: dict) -> list[str]:
@@ -401,17 +424,19 @@ def summary_lines(sm: dict) -> list[str]:
         lines.append(f"scaled model -> {sm['model']}")
     lines += [f"joint angles -> {sm['motion']}", f"marker errors -> {sm['marker_errors']}",
               f"marker error plot -> {sm['plot']}"]
+    if sm.get("report"):
+        lines.append(f"report -> {sm['report']}")
     return lines
 
 
 def run_optical_pipeline(settings: OpticalSettings, output_dir, *, overwrite: bool = False,
-                         rerun: str | None = None, progress=None) -> OpticalRunResult:
+                         rerun: str | None = None, progress=None, report: bool = True) -> OpticalRunResult:
     """``imukin opensim pipeline``: build the stages (all inputs checked), run them resumably into
-    ``output_dir`` (``imukin-run.json``), and summarise."""
+    ``output_dir`` (``imukin-run.json``), and summarise; ``report``: also ``report.html`` (docs/report.md)."""
     odir = Path(output_dir)
     if odir.exists() and not odir.is_dir():
         raise ConfigError("the output folder is a file", path=odir)
-    plan = optical_stages(settings, odir, progress=progress)
+    plan = optical_stages(settings, odir, progress=progress, report="report.html" if report else None)
     cmd = rerun or f"imukin opensim pipeline ... -o {odir}"
     lines, man = run_stages(plan.stages, odir, cmd, overwrite=overwrite, rerun=cmd,
                             what="`imukin opensim pipeline`")

@@ -1,5 +1,5 @@
 """``imukin opensim pipeline``: the optical chain end to end (:mod:`imukin.apps.optical`): static trial -> fill
--> scale (+ MarkerPlacer) -> walking trial -> fill -> marker IK -> .mot, marker errors, error plot, summary.
+-> scale (+ MarkerPlacer) -> walking trial -> fill -> marker IK -> .mot, marker errors, error plot, summary, report.html.
 
 :func:`add_arguments` sets the options (registered by :func:`imukin.cli.opensim.register`); :func:`run` takes the
 namespace and returns the lines to print (with ``--json`` one line of JSON and nothing else on stdout).
@@ -32,6 +32,8 @@ def add_arguments(c) -> None:
     c.add_argument("--segments", metavar="SEGMENTS.toml", help="marker clusters per segment for rigid and pattern "
                    "fill (docs/markers.md; default: none)")
     c.add_argument("--fill-ends", action="store_true", help="let rigid and PCA fill gaps touching a trial's ends")
+    c.add_argument("--no-report", action="store_true", help="do not write <DIR>/report.html (joint angles, marker "
+                   "error, gaps, scale factors, the scaled model in 3-D; docs/report.md)")
     c.add_argument("--overwrite", action="store_true", help="redo every stage and replace existing outputs")
     c.add_argument("--json", action="store_true", help="print the summary as JSON only (files, markers used, gaps "
                    "by method, marker error RMS/max [m], coordinates at their limits; stage lines go to stderr)")
@@ -50,7 +52,8 @@ def run(a) -> list[str]:
         + (["--max-gap-frames", str(a.max_gap_frames)] if a.max_gap_frames != 20 else []) \
         + (["--segments", a.segments] if a.segments else []) + (["--fill-ends"] if a.fill_ends else [])
     cmd = " ".join(["imukin opensim pipeline"] + opts)
-    res = run_optical_pipeline(s, a.output, overwrite=a.overwrite, rerun=cmd, progress=getattr(a, "progress", None))
+    res = run_optical_pipeline(s, a.output, overwrite=a.overwrite, rerun=cmd, progress=getattr(a, "progress", None),
+                               report=not a.no_report)
     if a.json:
         print("\n".join(res.lines), file=sys.stderr, flush=True)
         return [json.dumps(res.to_dict())]

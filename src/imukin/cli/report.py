@@ -15,10 +15,11 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub, overwrite_help: str) -> None:
-    c = sub.add_parser("report", help="one self-contained HTML report of a trial: joint angles, gait cycles, IK "
-                                      "errors, calibration, validation, the model moving in 3-D")
+    c = sub.add_parser("report", help="one self-contained HTML report of a trial (IMU or optical): joint angles, "
+                                      "gait cycles, IK errors, calibration or scaling, validation, the model in 3-D")
     c.add_argument("results", nargs="?", metavar="RESULTS",
-                   help="an `imukin run` (or `imukin demo`) output folder; its imukin-run.json names the files "
+                   help="an `imukin run`, `imukin demo` or `imukin opensim pipeline` output folder; its "
+                        "imukin-run.json names the files "
                         "(or give --model and --motion)")
     c.add_argument("-o", "--output", required=True, metavar="HTML", help="report file (.html; written atomically)")
     c.add_argument("--model", metavar="OSIM", help="the (calibrated) model the IK ran on (default: from RESULTS)")
@@ -27,6 +28,13 @@ def add_parser(sub, overwrite_help: str) -> None:
                                                    "or beside --motion)")
     c.add_argument("--reference", metavar="FILE", help="reference joint angles (.mot/.sto/.csv): adds the "
                                                        "validation tables and Bland–Altman plots (default: none)")
+    c.add_argument("--validation", metavar="JSON", help="an `imukin validate` comparison.json: the same comparison "
+                                                        "(its reference, sync, offset, coordinates) shown as tables "
+                                                        "and Bland–Altman plots (default: a comparison.json of the "
+                                                        "motion in RESULTS or a subfolder)")
+    c.add_argument("--chain", choices=["auto", "imu", "markers"], default="auto",
+                   help="which trial of RESULTS: the IMU chain's, or the optical chain's ([markers], `imukin opensim "
+                        "pipeline`) (default: %(default)s: the IMU one when both ran)")
     c.add_argument("--marker-errors", metavar="STO", help="marker IK errors (.sto: `imukin ik --markers`'s "
                                                           "<name>_marker_errors.sto, OpenSim's _ik_marker_errors.sto) "
                                                           "(default: the one beside --motion, if any)")
@@ -44,7 +52,7 @@ def run(a) -> list[str]:
     if a.model and a.motion:
         inp = ReportInputs(model=Path(a.model), motion=Path(a.motion))
     elif a.results is not None:
-        inp = find_results(a.results)
+        inp = find_results(a.results, chain=a.chain)
         if a.model:
             inp.model = Path(a.model)
         if a.motion:
@@ -56,7 +64,13 @@ def run(a) -> list[str]:
     elif inp.errors is None:
         beside = inp.motion.with_name(inp.motion.stem + "_orientationErrors.sto")
         inp.errors = beside if beside.is_file() else None
+    if a.reference and a.validation:
+        raise ConfigError("give --reference or --validation, not both (--validation names its reference)")
     inp.reference = Path(a.reference) if a.reference else None
+    if a.validation:
+        inp.validation = Path(a.validation)
+    elif a.reference:
+        inp.validation = None
     if a.marker_errors:
         inp.marker_errors = Path(a.marker_errors)
     else:   # a marker run: <stem>_marker_errors.sto (imukin ik --markers), _ik_marker_errors.sto (OpenSim)

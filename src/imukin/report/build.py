@@ -26,7 +26,7 @@ from imukin.report.inputs import ReportInputs
 from imukin.report.skeleton import skeleton
 from imukin.rotation import matrix_to_body_fixed_xyz
 
-__all__ = ["Report", "build_report", "write_report", "motion_q"]
+__all__ = ["Report", "build_report", "write_report", "motion_q", "validation_settings", "read_scale_set"]
 
 #: the 3-D view plays at most this many frames per second of the trial (the .mot is decimated to it)
 ANIM_MAX_HZ = 50.0
@@ -201,6 +201,7 @@ def _calibration(model_path: Path, model, cfg: dict, settings: dict) -> str:
         for name, v in (rec.get("sensor_heading_rad") or {}).items():
             kv.append((f"heading of {name}", f"{np.degrees(v):.2f} deg"))
         out.append(_table(["", ""], [[k, v] for k, v in kv], "kv"))
+        out.append(_refinement(rec.get("refinement")))
     rows = []
     for n in model.nodes:
         if n.kind == "offset" and n.name.endswith("_imu") and n.ops:
@@ -213,9 +214,53 @@ def _calibration(model_path: Path, model, cfg: dict, settings: dict) -> str:
     return "".join(out)
 
 
-def _validation(page: _Page, motion: Path, reference: Path, model, lines: list[str]) -> str:
+def _refinement(ref: dict | None) -> str:
+    """The movement refinement of the mountings (calibration/refine.py's record): what, by how much, why."""
+    if not ref:
+        return ("<h3>Movement refinement</h3><p>None: the mountings are the static calibration's "
+                "([calibration] refine = \"none\", or calibrated before refinement existed).</p>")
+    w = ref.get("window_s") or [math.nan, math.nan]
+    if ref.get("applied"):
+        head = (f"Applied over {w[0]:.2f}–{w[1]:.2f} s ({ref.get('n_frames', '?')} frames, "
+                f"{ref.get('iterations', '?')} Gauss–Newton steps): IK residual RMS "
+                f"{_fmt(ref.get('residual_before_deg'), 3)} → {_fmt(ref.get('residual_after_deg'), 3)} deg.")
+    else:
+        head = f"Not applied over {w[0]:.2f}–{w[1]:.2f} s: the static calibration is kept."
+    rows = [[name, "refined" if v.get("refined") else "kept", _fmt(v.get("angle_deg")),
+             ", ".join(_fmt(x) for x in v.get("rotation_deg") or []), f"{v.get('observed_dof', '?')} of 3",
+             v.get("reason", "")] for name, v in (ref.get("sensors") or {}).items()]
+    joints = [[j.get("name", ""), " → ".join(j.get("sensors") or []),
+               ", ".join(f"{c} {r:.1f}" for c, r in zip(j.get("coordinates") or [], j.get("range_deg") or [])),
+               "yes" if j.get("excited") else "NO"] for j in ref.get("joints") or []]
+    notes = "".join(f"<li>{html.escape(str(n))}</li>" for n in ref.get("notes") or [])
+    return (f"<h3>Movement refinement ({html.escape(str(ref.get('method', 'movement')))})</h3>"
+            f"<p>{html.escape(head)}</p>"
+            + _table(["IMU", "", "correction [deg]", "rotation vector (sensor frame) [deg]", "directions observed",
+                      "why"], rows, "refine")
+            + (_table(["joint", "IMUs", "range of motion in the window [deg]", "excited"], joints) if joints else "")
+            + (f"<ul>{notes}</ul>" if notes else ""))
+
+
+#: the settings of `imukin validate` read back from its comparison.json (the same comparison again)
+def validation_settings(path: Path) -> tuple[Path, Path, dict]:
+    """(test, reference, compare keywords) of an ``imukin validate`` comparison.json."""
+    try:
+        d = json.loads(Path(path).read_text())
+        kw = {"sync": d["sync"], "offset": d["offset"], "max_lag_s": float(d["max_lag_s"]),
+              "coords": [c["name"] for c in d["coordinates"]]}
+        if d["offset"] == "static" and d.get("static_window_s"):
+            kw["static_window"] = tuple(float(v) for v in d["static_window_s"])
+        return Path(d["test"]), Path(d["reference"]), kw
+    except (ValueError, KeyError, TypeError, OSError) as exc:
+        why = f"no {exc} entry" if isinstance(exc, KeyError) else str(exc)
+        raise InputError(f"not an `imukin validate` comparison.json ({why})", path=path,
+                         hint="give the comparison.json `imukin validate TEST REFERENCE -o DIR` wrote") from None
+
+
+def _validation(page: _Page, motion: Path, reference: Path, model, lines: list[str], kw: dict | None = None,
+                source: Path | None = None) -> str:
     from imukin.validate import compare   # lazy: only with a reference
-    res = compare(motion, reference, model=model)
+    res = compare(motion, reference, model=model, **(kw or {}))
     rows, parts = [], []
     st = _step(res.time_s.size, PLOT_MAX_POINTS)
     for k, c in enumerate(res.coordinates):
@@ -234,25 +279,115 @@ def _validation(page: _Page, motion: Path, reference: Path, model, lines: list[s
     if res.coordinates:
         worst = max(res.coordinates, key=lambda c: c.rmse if math.isfinite(c.rmse) else -1)
         lines.append(f"against {reference.name}: largest RMSE {worst.rmse:.2f} {worst.unit} ({worst.name})")
+    src = (f" The settings of {html.escape(str(source))} (imukin validate)." if source is not None else "")
     head = (f"<p>Test {html.escape(Path(res.test_name).name)} against reference "
             f"{html.escape(Path(res.reference_name).name)}; sync {res.sync} (lag {res.lag_s:+.3f} s), "
-            f"offset {res.offset}. {html.escape(res.resampling)}.</p>")
+            f"offset {res.offset}. {html.escape(res.resampling)}.{src}</p>")
     notes = "".join(f"<li>{html.escape(n)}</li>" for n in res.notes)
     return head + (f"<ul>{notes}</ul>" if notes else "") + _table(
         ["coordinate", "unit", "frames", "RMSE", "bias", "max |diff|", "r", "R²", "95 % limits of agreement"],
         rows) + '<div class="grid">' + "".join(parts) + "</div>"
 
 
-def _markers(page: _Page, path: Path) -> str:
+def _markers(page: _Page, path: Path, lines: list[str]) -> str:
+    """Marker IK error per frame: OpenSim's layout (total_squared_error [m²], marker_error_RMS and
+    marker_error_max [m]) plotted in mm; any other column as it is."""
     e = read_mot(path)
     st = _step(e.time_s.size, PLOT_MAX_POINTS)
-    data = [{"type": "scatter", "mode": "lines", "x": _r(e.time_s[::st]), "y": _r(e.values[::st, k], 5), "name": lab,
-             "line": {"color": COLORS[k % len(COLORS)], "width": 1.2}} for k, lab in enumerate(e.labels)]
-    rows = [[lab, _fmt(float(np.nanmean(e.values[:, k])), 4), _fmt(float(np.nanmax(e.values[:, k])), 4)]
-            for k, lab in enumerate(e.labels)]
-    return page.fig("marker-errors", data, {"title": {"text": f"marker IK errors ({html.escape(path.name)})"},
-                                            "xaxis": {"title": {"text": "time [s]"}}, "height": 320}, "plot wide") + \
-        _table(["column", "mean", "max"], rows)
+    data, rows = [], []
+    for k, lab in enumerate(e.labels):
+        metres = lab.startswith("marker_error")
+        x = e.values[:, k] * (1e3 if metres else 1.0)
+        fin = x[np.isfinite(x)]
+        rows.append([lab, "mm" if metres else ("m²" if lab == "total_squared_error" else ""),
+                     _fmt(float(fin.mean()) if fin.size else math.nan, 3),
+                     _fmt(float(np.sqrt(np.mean(fin ** 2))) if fin.size else math.nan, 3),
+                     _fmt(float(fin.max()) if fin.size else math.nan, 3), int(x.size - fin.size)])
+        if lab == "total_squared_error" and "marker_error_RMS" in e.labels:
+            continue   # m², another scale: in the table only
+        data.append({"type": "scatter", "mode": "lines", "x": _r(e.time_s[::st]), "y": _r(x[::st], 4),
+                     "name": lab.replace("marker_error_", "") if metres else lab,
+                     "line": {"color": COLORS[len(data) % len(COLORS)], "width": 1.3,
+                              "dash": "dash" if lab.endswith("_max") else "solid"}})
+    if "marker_error_RMS" in e.labels:
+        r = rows[e.labels.index("marker_error_RMS")]
+        lines.append(f"marker error RMS {r[2]} mm (mean over frames), max "
+                     f"{rows[e.labels.index('marker_error_max')][4] if 'marker_error_max' in e.labels else '–'} mm")
+    return page.fig("marker-errors", data, {"title": {"text": f"marker error per frame ({html.escape(path.name)})"},
+                                            "xaxis": {"title": {"text": "time [s]"}},
+                                            "yaxis": {"title": {"text": "mm"}, "rangemode": "tozero"},
+                                            "height": 320}, "plot wide") + \
+        _table(["column", "unit", "mean over frames", "RMS over frames", "max", "missing frames"], rows)
+
+
+def _marker_summary(path: Path) -> str:
+    """The marker IK's record (``<name>_pipeline_summary.json``): markers used, coordinates at their limits."""
+    d = json.loads(Path(path).read_text())
+    lim = d.get("at_limits") or {}
+    kv = [("markers used in the IK", f"{len(d.get('markers', []))}: " + ", ".join(d.get("markers", []))),
+          ("frames", d.get("frames", "–")),
+          ("time", " – ".join(f"{v:.3f}" for v in d.get("time_s") or []) + " s"),
+          ("coordinates at a limit of their range", ", ".join(f"{c} ({n} frames)" for c, n in lim.items()) or "none"),
+          ("coordinates no marker observes", ", ".join(d.get("unobserved") or []) or "none"),
+          ("speed", f"{d['frames_per_s']:.0f} frames/s" if d.get("frames_per_s") else "–")]
+    return _table(["", ""], [[k, v] for k, v in kv], "kv")
+
+
+def _gaps(reports: dict[str, Path], lines: list[str]) -> str:
+    """Gap filling per trial (``<stem>_gaps.json`` of the fill stages): gaps by method, and every gap."""
+    out, total = [], 0
+    for which, p in reports.items():
+        d = json.loads(Path(p).read_text())
+        by = d.get("gaps_by_method") or {}
+        total += sum(by.values())
+        out.append(f"<h3>{html.escape(which)}: {html.escape(Path(d.get('input', p)).name)}</h3>")
+        out.append(_table(["", ""], [["markers, frames, rate", f"{d.get('markers')} markers, {d.get('frames')} "
+                                      f"frames, {d.get('rate_hz', math.nan):g} Hz"],
+                                     ["fill method asked", d.get("method", "–")],
+                                     ["longest spline gap", f"{d.get('max_gap_frames', '–')} frames"],
+                                     ["marker-frames still missing", d.get("missing_marker_frames", 0)]], "kv"))
+        out.append(_table(["method", "gaps"], [[m, n] for m, n in by.items()] or [["–", 0]]))
+        gaps = d.get("gaps") or []
+        if gaps:
+            rows = [[g["marker"], f"{g['first_frame']}–{g['last_frame']}", g["n_frames"],
+                     f"{g['first_time_s']:.3f}–{g['last_time_s']:.3f}", g["method"], g.get("detail", "")]
+                    for g in gaps[:200]]
+            out.append(_table(["marker", "frames", "length", "time [s]", "filled by", "detail"], rows, "log")
+                       + (f"<p class='note'>{len(gaps) - 200} more gaps in {html.escape(Path(p).name)}.</p>"
+                          if len(gaps) > 200 else ""))
+        else:
+            out.append("<p>No gaps: every marker is present in every frame.</p>")
+    lines.append(f"gaps filled: {total} in {len(reports)} trial(s)")
+    return "".join(out)
+
+
+def read_scale_set(path: Path) -> list[tuple[str, list[float]]]:
+    """(segment, factors (3,)) of an OpenSim ScaleSet .xml (``<Scale><scales>x y z</scales><segment>``)."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(path).getroot()
+        return [(sc.findtext("segment", "").strip(), [float(v) for v in sc.findtext("scales", "").split()])
+                for sc in root.iter("Scale")]
+    except (ET.ParseError, ValueError, OSError) as exc:
+        raise InputError(f"unreadable ScaleSet ({exc})", path=path) from None
+
+
+def _scaling(scale_set: Path | None, scale_lines: list[str], model) -> str:
+    out = []
+    if scale_set is not None:
+        bodies = set(model.bodies)   # the ScaleSet lists every physical frame; a body's offset frames repeat it
+        rows = [[seg, *(_fmt(v, 4) for v in f)] for seg, f in read_scale_set(scale_set) if seg in bodies]
+        out.append(f"<p>Scale factors applied to each body ({html.escape(scale_set.name)}).</p>"
+                   + _table(["body", "X", "Y", "Z"], rows))
+    else:
+        out.append("<p>No applied ScaleSet was written (the setup's &lt;output_scale_file&gt; is empty); the "
+                   "factors are in the scale stage's summary below.</p>")
+    if scale_lines:
+        out.append("<h3>scale stage (measurements, marker placement)</h3><pre>"
+                   + html.escape("\n".join(scale_lines)) + "</pre>")
+    out.append(f"<p>The IK and the 3-D view use {html.escape(Path(model.source).name if model.source else model.name)}"
+               f" ({len(getattr(model, 'markers', []))} markers, drawn orange in the 3-D view).</p>")
+    return "".join(out)
 
 
 def _anim(model, t, q) -> dict:
@@ -271,7 +406,8 @@ def _anim(model, t, q) -> dict:
               [float(min(lo[2], 0.0)) - 0.05, float(hi[2]) + 0.05]]
     return {"t": _r(t[::st], 4), "points": [_r(f, 4) for f in xyz.reshape(xyz.shape[0], -1)],
             "segments": [list(s) for s in sk.segments], "joints": sk.joints, "imus": sk.imus,
-            "imu_points": [list(p) for p in sk.imu_points], "ranges": ranges, "bodies": sk.bodies}
+            "imu_points": [list(p) for p in sk.imu_points], "ranges": ranges, "bodies": sk.bodies,
+            "markers": sk.markers, "marker_points": sk.marker_points}
 
 
 def _versions() -> list[tuple[str, str]]:
@@ -290,7 +426,9 @@ def _provenance(inputs: ReportInputs, cfg_text: str | None) -> str:
           ("written", time.strftime("%Y-%m-%d %H:%M:%S %z"))] + _versions()
     kv += [(f"input: {w}", str(Path(p).resolve())) for w, p in (
         ("model", inputs.model), ("motion", inputs.motion), ("orientation errors", inputs.errors),
-        ("reference", inputs.reference), ("marker errors", inputs.marker_errors), ("run record", inputs.run_record),
+        ("reference", inputs.reference), ("validation", inputs.validation), ("marker errors", inputs.marker_errors),
+        ("pipeline summary", inputs.marker_summary), ("scale set", inputs.scale_set),
+        *((f"gaps ({k})", v) for k, v in inputs.gap_reports.items()), ("run record", inputs.run_record),
         ("configuration", inputs.config)) if p is not None]
     kv += [(k, json.dumps(v) if not isinstance(v, str) else v) for k, v in inputs.settings.items()]
     out = _table(["", ""], [[k, v] for k, v in kv], "kv")
@@ -350,19 +488,35 @@ def build_report(inputs: ReportInputs) -> Report:
             '<option value="1" selected>1×</option><option value="2">2×</option></select></label>'
             f'<input id="scrub" type="range" min="0" max="{len(anim["t"]) - 1}" value="0" step="1">'
             '<span id="clock">0.00 s</span></div><div id="view3d" class="view3d"></div>'
-            '<p class="note">Bodies as segments from joint to joint (grey), joint centres (dots), IMU frames '
-            '(x red, y green, z blue). Drag to orbit, scroll to zoom. The view follows the pelvis over the ground; '
+            '<p class="note">Bodies as segments from joint to joint (grey), joint centres (dots), '
+            + (f'IMU frames (x red, y green, z blue) of {len(anim["imus"])} IMUs' if anim["imus"] else 'no IMUs')
+            + (f', {len(anim["markers"])} model markers (orange)' if anim["markers"] else '')
+            + '. Drag to orbit, scroll to zoom. The view follows the root body over the ground; '
             f'{len(anim["t"])} frames of {t.size}.</p>')
     page.sections.append(("model", "3-D model", view))
     page.sections.append(("angles", "Joint angles", _gait_text(gait) + _angles(page, model, t, q, table.labels, gait)))
     if inputs.errors is not None:
         page.sections.append(("errors", "Orientation error of the IK fit", _errors(page, Path(inputs.errors), lines)))
-    page.sections.append(("calibration", "Calibration", _calibration(Path(inputs.model), model, cfg, inputs.settings)))
-    if inputs.reference is not None:
+    if inputs.marker_errors is not None:
+        page.sections.append(("markers", "Marker IK error", _markers(page, Path(inputs.marker_errors), lines)
+                              + (_marker_summary(inputs.marker_summary) if inputs.marker_summary else "")))
+    if inputs.optical:
+        if inputs.gap_reports:
+            page.sections.append(("gaps", "Gap filling", _gaps(inputs.gap_reports, lines)))
+        page.sections.append(("scaling", "Scaling", _scaling(inputs.scale_set, inputs.scale_lines, model)))
+    else:
+        page.sections.append(("calibration", "Calibration",
+                              _calibration(Path(inputs.model), model, cfg, inputs.settings)))
+    if inputs.validation is not None and inputs.reference is None:
+        test, ref, kw = validation_settings(inputs.validation)
+        if test.resolve() != Path(inputs.motion).resolve():   # shown, but said: the numbers are not the file's
+            lines.append(f"note: {inputs.validation} compared {test}; this report compares "
+                         f"{inputs.motion} against its reference {ref.name}")
+        page.sections.append(("validation", "Validation against the reference",
+                              _validation(page, Path(inputs.motion), ref, model, lines, kw, inputs.validation)))
+    elif inputs.reference is not None:
         page.sections.append(("validation", "Validation against the reference",
                               _validation(page, Path(inputs.motion), Path(inputs.reference), model, lines)))
-    if inputs.marker_errors is not None:
-        page.sections.append(("markers", "Marker IK errors", _markers(page, Path(inputs.marker_errors))))
     page.sections.append(("provenance", "How this was made", _provenance(inputs, cfg_text)))
     title = inputs.title or f"imukin report: {inputs.motion.name}"
     data = json.dumps({"figures": page.figures, "anim": anim}, separators=(",", ":"), allow_nan=False)

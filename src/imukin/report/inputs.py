@@ -12,13 +12,23 @@ __all__ = ["ReportInputs", "find_results", "RUN_RECORD"]
 
 RUN_RECORD = "imukin-run.json"   # = imukin.config.MANIFEST (config sits above this layer)
 ERRORS_SUFFIX = "_orientationErrors.sto"
+VALIDATION = "comparison.json"   # what `imukin validate` writes for one pair
 
 
 @dataclass
 class ReportInputs:
     """Files of one trial: calibrated model and joint angles (required); the IK fit's orientation errors,
     a reference joint-angle table, marker-IK errors, the run record and its TOML (optional).
+    The optical chain's (``imukin opensim pipeline``): ``marker_summary`` (``<name>_pipeline_summary.json``),
+    ``gap_reports`` (trial -> ``<stem>_gaps.json``), ``scale_set`` (the applied ScaleSet .xml) and
+    ``scale_lines`` (the scale stage's summary). ``validation``: an ``imukin validate`` comparison.json whose
+    test is ``motion`` (its reference and settings are used again).
     ``settings``: extra key/values shown under provenance (e.g. the demo's); ``command``: what made it."""
+
+    @property
+    def optical(self) -> bool:
+        """A marker-based (optical) trial: no IMUs, no calibration, a scaled model."""
+        return self.marker_summary is not None or bool(self.gap_reports) or self.scale_set is not None
 
     model: Path
     motion: Path
@@ -27,6 +37,11 @@ class ReportInputs:
     marker_errors: Path | None = None
     run_record: Path | None = None
     config: Path | None = None
+    marker_summary: Path | None = None
+    gap_reports: dict[str, Path] = field(default_factory=dict)
+    scale_set: Path | None = None
+    scale_lines: list[str] = field(default_factory=list)
+    validation: Path | None = None
     title: str | None = None
     command: list[str] = field(default_factory=list)
     settings: dict = field(default_factory=dict)
@@ -34,13 +49,15 @@ class ReportInputs:
     def check(self) -> "ReportInputs":
         """Every named file exists (one InputError naming the first missing one)."""
         for what, p in (("model", self.model), ("motion", self.motion), ("orientation errors", self.errors),
-                        ("reference", self.reference), ("marker errors", self.marker_errors)):
+                        ("reference", self.reference), ("marker errors", self.marker_errors),
+                        ("pipeline summary", self.marker_summary), ("scale set", self.scale_set),
+                        ("validation", self.validation), *(("gap report", g) for g in self.gap_reports.values())):
             if p is not None and not Path(p).is_file():
                 raise InputError(f"{what} file not found", path=p)
         return self
 
 
-def _from_record(folder: Path, rec_path: Path) -> ReportInputs:
+def _read_record(rec_path: Path) -> tuple[dict, dict]:
     try:
         rec = json.loads(rec_path.read_text())
         stages = rec["stages"]
@@ -49,11 +66,19 @@ def _from_record(folder: Path, rec_path: Path) -> ReportInputs:
     except (ValueError, KeyError, TypeError, OSError) as exc:
         raise InputError(f"unreadable run record ({exc})", path=rec_path,
                          hint="rerun `imukin run`, or name the files with --model and --motion") from None
+    return rec, stages
+
+
+def _done(stages: dict, name: str) -> bool:
+    return (stages.get(name) or {}).get("status") == "done"
+
+
+def _imu_from_record(folder: Path, rec_path: Path, rec: dict, stages: dict) -> ReportInputs:
     outs = lambda st: list((stages.get(st) or {}).get("outputs") or {})  # noqa: E731
     mots = [n for n in outs("ik") if n.endswith(".mot")]
     errs = [n for n in outs("ik") if n.endswith(ERRORS_SUFFIX)]
     osims = [n for n in outs("calibration") if n.endswith(".osim")]
-    if (stages.get("ik") or {}).get("status") != "done" or not mots or not osims:
+    if not _done(stages, "ik") or not mots or not osims:
         raise InputError("the run record has no finished calibration and IK stage", path=rec_path,
                          hint=f"finish the run (rerun `imukin run {rec.get('config', 'CONFIG.toml')}`)")
     cfg = rec.get("config")
@@ -62,20 +87,79 @@ def _from_record(folder: Path, rec_path: Path) -> ReportInputs:
                         run_record=rec_path, config=Path(cfg) if cfg and Path(cfg).is_file() else None)
 
 
-def find_results(folder) -> ReportInputs:
-    """The trial files of an ``imukin run`` (or ``imukin demo``) output folder.
+def _markers_from_record(folder: Path, rec_path: Path, rec: dict, stages: dict) -> ReportInputs:
+    """The optical chain's files (``imukin opensim pipeline``, ``imukin run`` [markers]): the marker-ik stage's
+    .mot, marker errors and summary, its model (an input: the scaled model, or the one given), the fill stages'
+    gap reports, the scale stage's applied ScaleSet and summary lines."""
+    ik = stages.get("marker-ik") or {}
+    outs = list(ik.get("outputs") or {})
+    mots = [n for n in outs if n.endswith(".mot")]
+    osims = [Path(p) for p in (ik.get("inputs") or {}) if p.endswith(".osim")]
+    if not _done(stages, "marker-ik") or not mots or not osims:
+        raise InputError("the run record has no finished marker-ik stage", path=rec_path,
+                         hint="finish the run (rerun `imukin opensim pipeline ...` or `imukin run`)")
+    pick = lambda suffix: next((folder / n for n in outs if n.endswith(suffix) and (folder / n).is_file()),  # noqa
+                               None)
+    gaps = {}
+    for name in (n for n in stages if n.startswith("fill-") and _done(stages, n)):
+        for n in (stages[name].get("outputs") or {}):
+            if n.endswith("_gaps.json") and (folder / n).is_file():
+                gaps[name.removeprefix("fill-")] = folder / n
+    scale_set, scale_lines = None, []
+    if _done(stages, "scale"):
+        scale_lines = [ln for ln in stages["scale"].get("lines") or [] if not ln.startswith("wrote ")]
+        for n in stages["scale"].get("outputs") or {}:
+            if n.endswith(".xml") and (folder / n).is_file() and "<ScaleSet" in (folder / n).read_text(errors="replace"):
+                scale_set = folder / n
+    cfg = rec.get("config")
+    cfg = Path(cfg) if cfg and str(cfg).endswith(".toml") and Path(cfg).is_file() else None
+    return ReportInputs(model=osims[0], motion=folder / mots[0], marker_errors=pick("_marker_errors.sto"),
+                        marker_summary=pick("_pipeline_summary.json"), gap_reports=gaps, scale_set=scale_set,
+                        scale_lines=scale_lines, run_record=rec_path, config=cfg)
 
-    With ``imukin-run.json``: the calibration and IK stages' outputs it records. Without: the one
+
+def _validation(folder: Path, motion: Path) -> Path | None:
+    """An ``imukin validate`` comparison.json in ``folder`` or one level down whose test is ``motion``."""
+    for c in sorted([folder / VALIDATION] + list(folder.glob(f"*/{VALIDATION}"))):
+        try:
+            test = json.loads(c.read_text()).get("test")
+        except (ValueError, OSError, AttributeError):
+            continue
+        if test and Path(test).resolve() == motion.resolve():
+            return c
+    return None
+
+
+def find_results(folder, chain: str = "auto") -> ReportInputs:
+    """The trial files of an ``imukin run``, ``imukin demo`` or ``imukin opensim pipeline`` output folder.
+
+    With ``imukin-run.json``: the stages' outputs it records: the IMU chain's calibration and IK, or (no IMU
+    IK, or ``chain="markers"``) the optical chain's marker IK, gap fills and scaling. Without: the one
     ``*.mot`` that has an ``<stem>_orientationErrors.sto`` beside it (what ``imukin ik`` writes) and the one
-    ``*_calibrated.osim``. A folder with neither is refused, naming what was looked for.
+    ``*_calibrated.osim``. A folder with neither is refused, naming what was looked for. An ``imukin
+    validate`` result (``comparison.json``, in the folder or a subfolder) of the motion is picked up.
     """
+    if chain not in ("auto", "imu", "markers"):
+        raise InputError(f"chain '{chain}' is not one of auto, imu, markers")
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError("results folder not found" if not folder.exists() else "not a folder", path=folder,
                          hint="give an `imukin run` output folder, or --model and --motion")
     rec = folder / RUN_RECORD
     if rec.is_file():
-        return _from_record(folder, rec)
+        r, stages = _read_record(rec)
+        markers = chain == "markers" or (chain == "auto" and "marker-ik" in stages and "ik" not in stages)
+        inp = (_markers_from_record if markers else _imu_from_record)(folder, rec, r, stages)
+    elif chain == "markers":
+        raise InputError(f"has no {RUN_RECORD} of an optical chain", path=folder,
+                         hint="give an `imukin opensim pipeline` output folder")
+    else:
+        inp = _imu_from_files(folder)
+    inp.validation = _validation(folder, inp.motion)
+    return inp
+
+
+def _imu_from_files(folder: Path) -> ReportInputs:
     mots = sorted(p for p in folder.glob("*.mot") if (folder / (p.stem + ERRORS_SUFFIX)).is_file())
     osims = sorted(folder.glob("*_calibrated.osim"))
     if not mots or not osims:

@@ -7,7 +7,7 @@ runs from its origin (its joint with the parent) to each child body's origin; a 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -20,7 +20,8 @@ IMU_AXIS_M = 0.06
 @dataclass
 class Skeleton:
     """points_m (N, P, 3) in ground; segments (S, 2) point-index pairs; joints: indices of body origins;
-    imus: names; imu_points: (I, 4) indices of origin, x, y, z axis ends; bodies: body name per origin."""
+    imus: names; imu_points: (I, 4) indices of origin, x, y, z axis ends; bodies: body name per origin;
+    markers: the model's marker names; marker_points: their point indices (fixed in their frames)."""
 
     points_m: np.ndarray
     segments: list[tuple[int, int]]
@@ -28,6 +29,8 @@ class Skeleton:
     bodies: list[str]
     imus: list[str]
     imu_points: list[tuple[int, int, int, int]]
+    markers: list[str] = field(default_factory=list)
+    marker_points: list[int] = field(default_factory=list)
 
 
 def _parent_body(model, i: int) -> int | None:
@@ -39,11 +42,15 @@ def _parent_body(model, i: int) -> int | None:
 
 
 def skeleton(model, q: np.ndarray) -> Skeleton:
-    """Stick-figure points for coordinates q (N, n) [rad, m] of ``model`` (an :class:`imukin.model.Model`)."""
+    """Stick-figure points for coordinates q (N, n) [rad, m] of ``model`` (an :class:`imukin.model.Model`);
+    its markers too (a marker on a frame the model lacks is left out)."""
     body_idx = [i for i, n in enumerate(model.nodes) if n.kind == "body"]
     imu_idx = [i for i, n in enumerate(model.nodes) if n.kind == "offset" and n.name.endswith("_imu")]
     names = [model.nodes[i].path for i in body_idx + imu_idx]
-    R, p = model.forward_kinematics(q, names)
+    paths = {n.path for n in model.nodes}
+    markers = [mk for mk in getattr(model, "markers", []) if mk.frame in paths]
+    mframes = list(dict.fromkeys(mk.frame for mk in markers))
+    R, p = model.forward_kinematics(q, names + mframes)
     nb = len(body_idx)
     pos = {i: k for k, i in enumerate(body_idx)}
     pts = [p[:, k] for k in range(nb)]
@@ -69,5 +76,10 @@ def skeleton(model, q: np.ndarray) -> Skeleton:
         for ax in range(3):
             pts.append(p[:, k] + IMU_AXIS_M * R[:, k, :, ax])
         imu_points.append((base, base + 1, base + 2, base + 3))
+    marker_points = []
+    for mk in markers:
+        k = len(names) + mframes.index(mk.frame)
+        marker_points.append(len(pts))
+        pts.append(p[:, k] + R[:, k] @ np.asarray(mk.location_m, float))
     return Skeleton(np.stack(pts, axis=1), segments, list(range(nb)), [model.nodes[i].name for i in body_idx],
-                    [model.nodes[i].name for i in imu_idx], imu_points)
+                    [model.nodes[i].name for i in imu_idx], imu_points, [mk.name for mk in markers], marker_points)

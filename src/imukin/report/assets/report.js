@@ -15,7 +15,9 @@
     A.segments.forEach(function (s) { put(seg, s[0]); put(seg, s[1]); gap(seg); });
     A.joints.forEach(function (j) { put(jo, j); });
     A.imu_points.forEach(function (q) { for (var a = 0; a < 3; a++) { put(ax[a], q[0]); put(ax[a], q[a + 1]); gap(ax[a]); } });
-    return [seg, jo, ax[0], ax[1], ax[2]];
+    var mk = { x: [], y: [], z: [] };
+    (A.marker_points || []).forEach(function (i) { put(mk, i); });
+    return [seg, jo, ax[0], ax[1], ax[2], mk];
   }
 
   function setupView(A) {
@@ -26,9 +28,11 @@
       { mode: "markers", name: "joints", marker: { color: "#1f3b57", size: 4 } },
       { mode: "lines", name: "IMU x", line: { color: "#d62728", width: 4 } },
       { mode: "lines", name: "IMU y", line: { color: "#2ca02c", width: 4 } },
-      { mode: "lines", name: "IMU z", line: { color: "#1f77b4", width: 4 } }];
+      { mode: "lines", name: "IMU z", line: { color: "#1f77b4", width: 4 } },
+      { mode: "markers", name: "markers", marker: { color: "#ff7f0e", size: 3 } }];
     var data = tr.map(function (t, i) {
-      return Object.assign({ type: "scatter3d", x: t.x, y: t.y, z: t.z, hoverinfo: "skip" }, style[i]);
+      return Object.assign({ type: "scatter3d", x: t.x, y: t.y, z: t.z, hoverinfo: "skip",
+        showlegend: t.x.length > 0 }, style[i]);
     });
     var r = A.ranges, ext = [r[0][1] - r[0][0], r[1][1] - r[1][0], r[2][1] - r[2][0]], m = Math.max.apply(null, ext);
     var layout = {
@@ -55,7 +59,7 @@
       var t = lines3d(A, k);
       api.frame = k; scrub.value = k; clock.textContent = A.t[k].toFixed(2) + " s";
       Plotly.restyle(div, { x: t.map(function (a) { return a.x; }), y: t.map(function (a) { return a.y; }),
-        z: t.map(function (a) { return a.z; }) }, [0, 1, 2, 3, 4]).then(function () { busy = api.busy = false; },
+        z: t.map(function (a) { return a.z; }) }, [0, 1, 2, 3, 4, 5]).then(function () { busy = api.busy = false; },
         function (e) { busy = api.busy = false; console.error(e); });
     }
     function tick(ts) {
