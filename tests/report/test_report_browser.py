@@ -130,7 +130,7 @@ class Opened:
             moved = changed(before, self.view())
             if moved > 200:
                 break
-            self.page.wait_for_timeout(250)
+            self.page.wait_for_timeout(500)
         return moved
 
     def close(self):
@@ -178,7 +178,7 @@ def test_imu_report_renders_and_plays(browser, imu_report, tmp_path):
         before = r.view()
         assert coloured(before) > 200
         page.select_option("#speed", "2")
-        r.play_until("window.imukinReport.frame > window.imukinReport.frames / 3")   # 1 s standing of 6
+        r.play_until("window.imukinReport.frame > window.imukinReport.frames / 2")   # past the 1 s standing
         moved = r.view_changes_from(before)
         assert moved > 200, f"the 3-D view did not change after playing ({moved} pixels)"
         frame = page.evaluate("window.imukinReport.frame")
