@@ -253,8 +253,8 @@ def test_calibration_shows_the_movement_refinement(run_dir, tmp_path):
     end = text.index("-->", start)
     rec = json.loads(text[start + len("<!-- imukin-calibration"):end].replace("-\\u002d", "--"))
     rec.pop("refinement")
-    (tmp_path / "m.osim").write_text(text[:start] + "<!-- imukin-calibration " + json.dumps(rec).replace("--", "-\\u002d")
-                                      + " " + text[end:])
+    body = json.dumps(rec).replace("--", "-\\u002d")   # as the writer does: no "--" inside an XML comment
+    (tmp_path / "m.osim").write_text(text[:start] + "<!-- imukin-calibration " + body + " " + text[end:])
     from imukin.report import ReportInputs, build_report
     rep = build_report(ReportInputs(model=tmp_path / "m.osim", motion=res / "ik_orientations.mot"))
     assert "Movement refinement</h3><p>None: the mountings are the static calibration" in rep.html
@@ -299,7 +299,8 @@ def test_bad_validation_file(run_dir, tmp_path):
     err = [ln for ln in e.splitlines() if not is_progress_line(ln)]
     assert code == 2 and len(err) == 1 and "not an `imukin validate` comparison.json (no 'sync' entry)" in err[0] \
         and str(bad) in err[0], e
-    code, so, e = cli("report", res, "--validation", bad, "--reference", run_dir / "truth.mot", "-o", tmp_path / "r.html")
+    code, so, e = cli("report", res, "--validation", bad, "--reference", run_dir / "truth.mot",
+                      "-o", tmp_path / "r.html")
     err = [ln for ln in e.splitlines() if not is_progress_line(ln)]
     assert code == 2 and len(err) == 1 and "not both" in err[0], e
     assert not (tmp_path / "r.html").exists()

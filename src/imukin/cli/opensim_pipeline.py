@@ -1,5 +1,6 @@
 """``imukin opensim pipeline``: the optical chain end to end (:mod:`imukin.apps.optical`): static trial -> fill
--> scale (+ MarkerPlacer) -> walking trial -> fill -> marker IK -> .mot, marker errors, error plot, summary, report.html.
+-> scale (+ MarkerPlacer) -> walking trial -> fill -> marker IK -> .mot, marker errors, error plot, summary,
+report.html.
 
 :func:`add_arguments` sets the options (registered by :func:`imukin.cli.opensim.register`); :func:`run` takes the
 namespace and returns the lines to print (with ``--json`` one line of JSON and nothing else on stdout).

@@ -109,8 +109,9 @@ def _markers_from_record(folder: Path, rec_path: Path, rec: dict, stages: dict) 
     if _done(stages, "scale"):
         scale_lines = [ln for ln in stages["scale"].get("lines") or [] if not ln.startswith("wrote ")]
         for n in stages["scale"].get("outputs") or {}:
-            if n.endswith(".xml") and (folder / n).is_file() and "<ScaleSet" in (folder / n).read_text(errors="replace"):
-                scale_set = folder / n
+            f = folder / n
+            if n.endswith(".xml") and f.is_file() and "<ScaleSet" in f.read_text(errors="replace"):
+                scale_set = f
     cfg = rec.get("config")
     cfg = Path(cfg) if cfg and str(cfg).endswith(".toml") and Path(cfg).is_file() else None
     return ReportInputs(model=osims[0], motion=folder / mots[0], marker_errors=pick("_marker_errors.sto"),
