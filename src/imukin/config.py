@@ -277,9 +277,26 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
     return stages, calibrated, mot
 
 
-def run_config(path, *, overwrite: bool = False) -> list[str]:
+def _report_stage(calibrated: Path, mot: Path, odir: Path, config: Path) -> tuple[Stage, Path]:
+    """The report of the [trial] stages: ``<output dir>/report.html`` (:mod:`imukin.report`)."""
+    html = odir / "report.html"
+    err = mot.with_name(mot.stem + "_orientationErrors.sto")
+    return Stage("report", [calibrated, mot], {"report": 1}, [html],
+                 lambda: _write_report(calibrated, mot, err, odir / MANIFEST, config, html)), html
+
+
+def _write_report(model: Path, mot: Path, err: Path, record: Path, config: Path, html: Path) -> list[str]:
+    from imukin.report import ReportInputs, write_report   # lazy: plotly is read only when a report is written
+    inp = ReportInputs(model=model, motion=mot, errors=err if err.is_file() else None, run_record=record,
+                       config=config.resolve(), command=["imukin", "run", str(config)])
+    return write_report(inp, html, overwrite=True).lines[:-1]
+
+
+def run_config(path, *, overwrite: bool = False, report: bool = True) -> list[str]:
     """``imukin run CONFIG.toml``: fusion (if asked), calibration, IK ([trial]) and the optical chain ([markers]:
-    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`); resumable.
+    fill, scale, fill, marker IK; :mod:`imukin.apps.optical`), and (``report``) the HTML reports
+    ``<output dir>/report.html`` (:mod:`imukin.report`; with both [trial] and [markers], the optical chain's is
+    ``markers_report.html``); resumable.
 
     ``<output dir>/imukin-run.json`` records each finished stage (digests of its inputs and
     settings, and of the outputs it wrote). A rerun skips the stages whose inputs, settings and
@@ -302,13 +319,19 @@ def run_config(path, *, overwrite: bool = False) -> list[str]:
     plan = None
     if "markers" in cfg:
         from imukin.apps.optical import optical_stages
-        plan = optical_stages(_markers_settings(cfg["markers"], rel), odir)
+        # the optical chain's own report: report.html, or markers_report.html beside the [trial]'s report.html
+        html = None if not report else "markers_report.html" if "trial" in cfg else "report.html"
+        plan = optical_stages(_markers_settings(cfg["markers"], rel), odir, report=html)
         imu_outputs = {q.name for st in stages for q in st.outputs}
         clash = [p.name for st in plan.stages for p in st.outputs if p.name in imu_outputs]
         if clash:
             raise ConfigError(f"[trial] and [markers] would write the same file(s): {', '.join(clash)}", path=path,
                               hint="give them different trial names, or run them with different [output] dir")
         stages += plan.stages
+    if report and "trial" in cfg:   # last: it reads the run record of the stages before it
+        rst, html = _report_stage(calibrated, mot, odir, Path(path))
+        stages.append(rst)
+        tail.append(f"report -> {html}")
     lines, man = run_stages(stages, odir, path, overwrite=overwrite, rerun=f"imukin run {path}")
     if plan is not None:
         from imukin.apps.optical import optical_summary, summary_lines
