@@ -62,10 +62,18 @@ def test_real_trc_matches_opensim(opensim, path):
     """Names, time, NaN masks and positions exactly as OpenSim reads them (divided by the unit)."""
     need(path)
     names, time, pos, meta = osim_markers(opensim, path)
-    tab = read_trc(path)
+    if path.name == "std_walking5_markers.trc":
+        # every 10th frame of a 250 Hz trial, renumbered 1, 2, ...: header 250 Hz, rows 0.04 s apart
+        with pytest.warns(UserWarning, match=r"DataRate says 250.000000 Hz but the Time column is spaced at 25 Hz"):
+            tab = read_trc(path)
+        assert tab.rate_hz == pytest.approx(25.0, rel=1e-9)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            tab = read_trc(path)
+        assert tab.rate_hz == float(meta["DataRate"])
     scale = {"mm": 1000.0, "m": 1.0, "cm": 100.0}[tab.units]
     assert tab.units == meta["Units"].strip().lower()
-    assert tab.rate_hz == float(meta["DataRate"])
     assert tab.names == names
     np.testing.assert_array_equal(tab.time_s, time)
     np.testing.assert_array_equal(tab.missing, np.isnan(pos).any(axis=2))
@@ -623,3 +631,32 @@ def test_no_warnings_on_clean_files():
         warnings.simplefilter("error")
         read_trc(need(GAIT / "subject01_walk1.trc"))
         read_c3d(C3D)
+
+
+# ------------------------------------------------------------------ DataRate against the Time column
+
+def test_data_rate_disagreeing_with_time_column_warns_and_uses_time(opensim, tmp_path):
+    """Header 60 Hz, rows 1/100 s apart: a warning names the file and both rates; the times are the Time
+    column's, as OpenSim 4.6's TRCFileAdapter reads them, and so is the rate."""
+    f = tmp_path / "rate.trc"
+    f.write_text(trc_text(["a"], simple_rows(6, 1), rate="60"))
+    with pytest.warns(UserWarning) as rec:
+        tab = read_trc(f)
+    msg = " ".join(str(w.message) for w in rec)
+    assert str(f) in msg and "DataRate says 60 Hz" in msg and "100 Hz" in msg and "Time column" in msg
+    _, time, _, meta = osim_markers(opensim, f)
+    assert float(meta["DataRate"]) == 60.0          # OpenSim keeps the header's number as metadata only ...
+    np.testing.assert_array_equal(tab.time_s, time)  # ... and takes every time from the Time column
+    assert tab.rate_hz == pytest.approx(100.0, rel=1e-12)
+
+
+def test_data_rate_agreeing_with_rounded_times_is_silent(tmp_path):
+    """120 Hz times written with 4 decimals (off by up to 5e-5 s a row) are no disagreement."""
+    n = 600
+    rows = [[i + 1, f"{i / 120:.4f}", "1", "2", "3"] for i in range(n)]
+    f = tmp_path / "r120.trc"
+    f.write_text(trc_text(["a"], rows, rate="120"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tab = read_trc(f)
+    assert tab.rate_hz == 120.0

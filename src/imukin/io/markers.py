@@ -329,9 +329,37 @@ def read_trc(path: str | os.PathLike) -> MarkerTable:
         if nf != n:
             warnings.warn(f"{path}:3: NumFrames says {meta['NumFrames']} but the file has {n} data rows; "
                           f"the {n} rows are read (OpenSim ignores NumFrames too)", stacklevel=2)
+    rate = _time_column_rate(path, meta["DataRate"], rate, t, frames)
     pos = vals[:, 2:].reshape(n, m, 3) / scale
     return MarkerTable(time_s=t, names=names, positions_m=pos, rate_hz=rate, units=units,
                        frame_numbers=frames.astype(np.int64), source=str(path))
+
+
+#: DataRate and the Time column disagree when they differ by more than this fraction (times written with
+#: 4-6 decimals are off by far less)
+RATE_MISMATCH = 0.01
+
+
+def _time_column_rate(path, text: str, rate_hz: float, t: np.ndarray, frames: np.ndarray) -> float:
+    """The rate [Hz] the Time column says (median step per ``Frame#`` step, so frame gaps count), with a warning
+    naming the file and both rates when it disagrees with the header's DataRate by more than RATE_MISMATCH
+    (by the median step and by the whole span); DataRate when they agree.
+    The Time column wins, as in OpenSim 4.6: TRCFileAdapter takes each row's time from it and keeps
+    DataRate as metadata only (IK and scaling select frames by those times)."""
+    df = np.diff(frames)
+    if t.size < 2 or (df <= 0).any():
+        return rate_hz
+    # the span over the frame steps is immune to rounded times (0.017, 0.016, 0.017 ... at 60 Hz), the median
+    # step to one odd row (a last frame kept out of step); the rates agree when either does
+    from_span = float(frames[-1] - frames[0]) / float(t[-1] - t[0])
+    from_time = float(1.0 / np.median(np.diff(t) / df))
+    if min(abs(from_span - rate_hz), abs(from_time - rate_hz)) <= RATE_MISMATCH * rate_hz:
+        return rate_hz
+    warnings.warn(f"{path}:3: DataRate says {text} Hz but the Time column is spaced at {from_time:.6g} Hz "
+                  f"({t.size} rows, {t[0]:g}-{t[-1]:g} s); imukin uses the Time column's times and "
+                  f"rate, as OpenSim's TRCFileAdapter takes each row's time from it; correct DataRate (or the "
+                  f"times)", stacklevel=3)
+    return from_time
 
 
 def _fmt(v: float) -> str:
