@@ -660,3 +660,41 @@ def test_data_rate_agreeing_with_rounded_times_is_silent(tmp_path):
         warnings.simplefilter("error")
         tab = read_trc(f)
     assert tab.rate_hz == 120.0
+
+
+# ------------------------------------------------------------------ inspect: Units against the magnitudes
+
+def _relabel_units(src: Path, dst: Path, units: str) -> Path:
+    """``src`` with line 3's Units cell replaced (nothing else touched)."""
+    lines = src.read_text().splitlines(keepends=True)
+    keys = lines[1].rstrip("\r\n").split("\t")
+    cells = lines[2].rstrip("\r\n").split("\t")
+    cells[keys.index("Units")] = units
+    lines[2] = "\t".join(cells) + "\n"
+    dst.write_text("".join(lines))
+    return dst
+
+
+def test_inspect_says_when_units_m_hold_millimetres(tmp_path, capsys):
+    """walk1 (mm, markers about 1.2 m from the origin) relabelled Units m: the numbers are 1000x too big
+    for metres, and inspect says they look like mm; the true file has no such note."""
+    from imukin.cli.main import main
+    walk = need(GAIT / "subject01_walk1.trc")
+    assert not any("Units" in n for n in inspect_file(walk).notes)
+    f = _relabel_units(walk, tmp_path / "walk_m.trc", "m")
+    assert main(["inspect", str(f)]) == 0
+    out = capsys.readouterr().out
+    tab = read_trc(walk)
+    r = np.median(np.linalg.norm(tab.positions_m[~tab.missing], axis=1))  # metres, from the true file
+    line = next(ln for ln in out.splitlines() if "Units say m" in ln)
+    assert "look like mm" in line and f"{1000 * r:.4g} m from the origin" in line, line
+    assert main(["inspect", str(f), "--json"]) == 0
+    assert any("look like mm" in n for n in json.loads(capsys.readouterr().out)["notes"])
+
+
+def test_inspect_says_when_units_mm_hold_metres(tmp_path):
+    """exampleFormat.trc is in metres; relabelled mm its markers sit 1000x too close to the origin."""
+    src = HERE / "exampleFormat.trc"
+    assert not any("Units" in n for n in inspect_file(src).notes)
+    notes = inspect_file(_relabel_units(src, tmp_path / "ex_mm.trc", "mm")).notes
+    assert any("Units say mm" in n and "look like m " in n for n in notes), notes

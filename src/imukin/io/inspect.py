@@ -220,6 +220,9 @@ def _marker_report(path: Path, table) -> InspectReport:
                      "percent_missing": float(100.0 * miss[:, k].mean()) if n else 0.0,
                      "gaps": cnt, "longest_gap_frames": longest, "longest_gap_s": longest / table.rate_hz}
     notes = []
+    problem = markers.units_problem(table)
+    if problem:
+        notes.append(problem)
     if table.analog is not None:
         a = table.analog
         chans = ", ".join(f"{nm} [{u}]" if u else nm for nm, u in zip(a.names, a.units))

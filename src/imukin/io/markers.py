@@ -21,7 +21,7 @@ from imukin.errors import InputError
 from imukin.io.files import atomic_write_text, parse_columns, read_text
 
 __all__ = ["MarkerTable", "AnalogData", "MarkerEvent", "read_trc", "write_trc", "read_c3d", "read_markers",
-           "UNIT_SCALE", "unit_scale"]
+           "UNIT_SCALE", "unit_scale", "units_problem"]
 
 #: Length unit -> units per metre (a file's numbers are divided by it); the spellings OpenSim's ``Units`` accepts.
 UNIT_SCALE = {"mm": 1000.0, "millimeters": 1000.0, "cm": 100.0, "centimeters": 100.0, "m": 1.0, "meters": 1.0}
@@ -35,6 +35,31 @@ def unit_scale(units: str, *, path=None, line: int | None = None, what: str = "U
         raise InputError(f"{what} '{units}' is not a length unit imukin reads", path=path, line=line,
                          hint="use mm, cm or m (OpenSim's spellings: mm/millimeters, cm/centimeters, m/meters)")
     return _CANONICAL.get(key, key), UNIT_SCALE[key]
+
+
+#: median distance [m] of the markers from the lab origin that motion capture can give: a trial outside it
+#: was almost surely read in the wrong unit (mm read as m puts a 1 m distance at 1000 m)
+PLAUSIBLE_DISTANCE_M = (0.02, 20.0)
+
+
+def units_problem(table: "MarkerTable") -> str | None:
+    """A sentence when the file's Units look inconsistent with its numbers, else None.
+
+    The test: the median distance of the present markers from the origin [m] outside PLAUSIBLE_DISTANCE_M;
+    the sentence names the unit that would put it inside (e.g. "Units m, but the numbers look like mm")."""
+    p = table.positions_m[~table.missing]
+    if p.size == 0:
+        return None
+    r = float(np.median(np.linalg.norm(p, axis=1)))
+    lo, hi = PLAUSIBLE_DISTANCE_M
+    if lo <= r <= hi or r == 0.0:
+        return None
+    in_file = r * UNIT_SCALE[table.units]
+    fits = [u for u in ("mm", "cm", "m") if u != table.units and lo <= in_file / UNIT_SCALE[u] <= hi]
+    guess = (f"; the numbers look like {fits[0]} (the median would be {in_file / UNIT_SCALE[fits[0]]:.3g} m)"
+             if fits else "")
+    return (f"Units say {table.units}, but the markers sit a median {r:.4g} m from the origin (a capture volume "
+            f"is {lo:g}-{hi:g} m){guess}: check the Units of the file")
 
 
 @dataclass(frozen=True, eq=False)
