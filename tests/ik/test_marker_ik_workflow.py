@@ -176,7 +176,8 @@ def test_markers_missing_from_the_whole_trial(trial, capsys):
     t.write_text(rename(t.read_text()))
     rc, out, err = _run(["opensim", "ik", trial / "subject01_Setup_IK.xml", "--results-dir", trial / "r"], capsys)
     assert rc == 0, err
-    assert "no data in the whole trial and are not tracked: R.Shank.Front" in out
+    assert "no data in the whole trial and are not tracked: R.Shank.Front" in err  # a warning: stderr
+    assert "warning" not in out and "R.Shank.Front" not in out
     # all the markers of the right shank and foot gone: an error naming what cannot be determined
     def drop(text):
         lines = text.splitlines(keepends=True)

@@ -664,9 +664,8 @@ def main(argv=None) -> int:
                         print(line, flush=True)  # the JSON as is
                     else:
                         con.print(line, markup=False)
-                # --json: stdout holds only the JSON, the timing goes to stderr with the progress lines
-                (_console(stderr=True) if as_json else con).print(f"done in {time.perf_counter() - t0:.2f} s",
-                                                                  markup=False)
+                # timing is progress: on stderr, so stdout holds only the requested output (with --json only JSON)
+                _console(stderr=True).print(f"done in {time.perf_counter() - t0:.2f} s", markup=False)
                 return 0
             except ImukinError as exc:
                 print(f"imukin: error: {exc}", file=sys.stderr)

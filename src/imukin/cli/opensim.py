@@ -8,11 +8,23 @@ The parsers are registered by :func:`register` (the ``opensim`` group) and :func
 from __future__ import annotations
 
 import json
+import sys
 
-__all__ = ["register", "add_ik_marker_options", "cmd_opensim_ik", "cmd_ik_markers"]
+__all__ = ["register", "add_ik_marker_options", "cmd_opensim_ik", "cmd_ik_markers", "warnings_to_stderr"]
 
 _OVERWRITE = "replace existing outputs"
 _JSON = "print the results as JSON on stdout (summary and progress go to stderr)"
+
+
+def warnings_to_stderr(lines: list[str]) -> list[str]:
+    """Print the ``warning: ...`` lines of a summary on stderr; return the others (for stdout).
+
+    stdout holds only what was asked for (the summary, or the JSON with ``--json``), so a pipe or a log
+    parser never takes a warning for a result, and a warning is never lost in a redirected stdout."""
+    warn = [ln for ln in lines if ln.lstrip().startswith("warning:")]
+    if warn:
+        print("\n".join(ln.lstrip() for ln in warn), file=sys.stderr, flush=True)
+    return [ln for ln in lines if not ln.lstrip().startswith("warning:")]
 
 
 def _json_lines(out, lines: list[str]) -> list[str]:
@@ -51,7 +63,8 @@ def cmd_opensim_ik(a) -> list[str]:
     from imukin.workflow import run_marker_ik_setup
     out = run_marker_ik_setup(a.setup, a.model, a.results_dir, a.overwrite, progress=a.progress)
     lines = out.lines + _outputs(out)
-    return _json_lines(out, lines) if a.json else lines
+    shown = warnings_to_stderr(lines)
+    return _json_lines(out, lines) if a.json else shown
 
 
 def cmd_ik_markers(a) -> list[str]:
@@ -63,7 +76,8 @@ def cmd_ik_markers(a) -> list[str]:
     out = native_marker_ik(a.model, a.markers, a.output, tasks=a.tasks, time_s=a.time, overwrite=a.overwrite,
                            progress=a.progress)
     lines = out.lines + _outputs(out)
-    return _json_lines(out, lines) if getattr(a, "json", False) else lines
+    shown = warnings_to_stderr(lines)
+    return _json_lines(out, lines) if getattr(a, "json", False) else shown
 
 
 def register(sub) -> None:
