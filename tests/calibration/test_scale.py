@@ -672,3 +672,19 @@ def test_placer_range_between_two_frames_is_named(tmp_path):
     with pytest.warns(UserWarning, match=r"no frame lies in 1.001-1.002 s; the static pose is solved on the frame at 1 s"):
         res = run_scale_setup(setup, write=False)
     assert res.placement is not None and np.isfinite(res.placement.q).all()
+
+
+@pytest.mark.parametrize("old, new, at", [
+    ("<markers> R.ASIS L.ASIS </markers>", "<markers> R.ASIS L.ASIZ </markers>", "<markers> R.ASIS L.ASIZ"),
+    ('<BodyScale name="femur_l">', '<BodyScale name="femur_ll">', '<BodyScale name="femur_ll">'),
+])
+def test_measurement_error_points_at_the_wrong_child(tmp_path, capsys, old, new, at):
+    """A marker pair naming an absent marker, a BodyScale naming a misspelt body: the error's line is that
+    element's (found here by its text), not its <Measurement>'s."""
+    setup = _write_setup(tmp_path, lambda t: t.replace(old, new))
+    want = next(k + 1 for k, ln in enumerate(setup.read_text().splitlines()) if at in ln)
+    rc, out, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 2
+    line = _error_line(err)
+    assert f"{setup}:{want}:" in line, (want, line)
+    _only_inputs(tmp_path)

@@ -207,9 +207,9 @@ def measurement_scale_factors(model: Model, setup: ScaleSetup, table, warn) -> l
             warn(f"{where} has no marker pairs; not used (as OpenSim)")
             continue
         ratios, pairs = [], []
-        for n1, n2 in m.pairs:
+        for k, (n1, n2) in enumerate(m.pairs):
             for n in (n1, n2):
-                _model_marker(model, n, where, path, m.line)
+                _model_marker(model, n, where, path, m.pair_line(k))
             i1, i2 = _marker_index(table, n1, where), _marker_index(table, n2, where)
             pm = model.marker_positions(q0, [n1, n2])[0]
             dm = float(np.linalg.norm(pm[0] - pm[1]))
@@ -285,7 +285,7 @@ def compute_scales(model: Model, setup: ScaleSetup, table, warn) -> tuple[dict[s
     for m in sc.measurements:
         if m.apply:
             known[m.name] = set(_check_bodies(list(m.bodies), model, f"measurement '{m.name}'", setup.path, warn,
-                                              m.line))
+                                              m.body_line))
     manual = [s for s in sc.manual_scales if s.apply]
     at = {s.segment: s.line for s in manual}
     keep = set(_check_bodies([s.segment for s in manual], model, "ScaleSet", setup.path, warn, at.get))

@@ -51,12 +51,25 @@ SCALE_TOOL_SCHEMA: dict = {
 
 @dataclass
 class Measurement:
-    """One ``<Measurement>``: marker pairs whose distance ratio scales ``bodies`` {body: axes ('X', 'Y', 'Z')}."""
+    """One ``<Measurement>``: marker pairs whose distance ratio scales ``bodies`` {body: axes ('X', 'Y', 'Z')}.
+
+    line: the ``<Measurement>``'s; pair_lines: each pair's ``<markers>`` line; body_lines: {body: its
+    ``<BodyScale>`` line}, so an error points at the element that is wrong."""
     name: str
     apply: bool
     pairs: list[tuple[str, str]]
     bodies: dict[str, tuple[str, ...]]
     line: int | None = None
+    pair_lines: list[int | None] = field(default_factory=list)
+    body_lines: dict[str, int | None] = field(default_factory=dict)
+
+    def pair_line(self, k: int) -> int | None:
+        """Line of pair ``k`` (the measurement's when unknown)."""
+        return self.pair_lines[k] if k < len(self.pair_lines) and self.pair_lines[k] else self.line
+
+    def body_line(self, body: str) -> int | None:
+        """Line of ``body``'s ``<BodyScale>`` (the measurement's when unknown)."""
+        return self.body_lines.get(body) or self.line
 
 
 @dataclass
@@ -212,15 +225,19 @@ class _Reader:
     def measurements(self, ms) -> list[Measurement]:
         out = []
         for m in self.objects(ms, "MeasurementSet"):
-            pairs = []
+            pairs, pair_lines, body_lines = [], [], {}
             for mp in self.objects(m, "MarkerPairSet"):
                 names = self.text(mp, "markers").split()
+                mk = find_property(mp, "markers")
+                at = mk if mk is not None else mp
                 if len(names) != 2:
                     raise self.err(f"measurement '{m.get('name')}': <markers> must name two markers, got "
-                                   f"{len(names)}", mp)
+                                   f"{len(names)}", at)
                 pairs.append((names[0], names[1]))
+                pair_lines.append(self.lines.get(id(at)) or self.lines.get(id(mp)))
             bodies = {}
             for bs in self.objects(m, "BodyScaleSet"):
+                body_lines[bs.get("name", "")] = self.lines.get(id(bs))
                 axes = tuple(self.text(bs, "axes").upper().split())
                 bad = [a for a in axes if a not in ("X", "Y", "Z")]
                 if bad or not axes:
@@ -228,7 +245,7 @@ class _Reader:
                                    f"of X Y Z, got {self.text(bs, 'axes')!r}", bs)
                 bodies[bs.get("name", "")] = axes
             out.append(Measurement(m.get("name", ""), self.flag(m, "apply", True), pairs, bodies,
-                                   self.lines.get(id(m))))
+                                   self.lines.get(id(m)), pair_lines, body_lines))
         return out
 
     def scales(self, ms) -> list[ManualScale]:
