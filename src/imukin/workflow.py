@@ -17,7 +17,7 @@ import numpy as np
 from imukin import io
 from imukin.calibration import Calibration, CalibrationSettings, calibrate, refine_heading, refine_sensor_headings
 from imukin.calibration.placer import world_vertical_rotation
-from imukin.errors import ConfigError, InputError
+from imukin.errors import ConfigError, InputError, close_names
 from imukin.ik import IKResult, IKSettings, OrientationIK
 from imukin.ik.estimators import METHODS, EstimatorParams
 from imukin.ik.segments import solve_segments
@@ -879,8 +879,8 @@ def _marker_ik_from_tasks(model, marker_tasks, coordinate_tasks, settings, *, da
     weights = {}
     for t in marker_tasks:
         if t.name not in model.marker_names:
-            near_m = ", ".join(difflib_close(t.name, model.marker_names)) or "none close"
-            near_d = ", ".join(difflib_close(t.name, data_names)) or "none close"
+            near_m = ", ".join(difflib_close(t.name, model.marker_names)) or _none_close(model.marker_names)
+            near_d = ", ".join(difflib_close(t.name, data_names)) or _none_close(data_names)
             raise ConfigError(f"marker task '{t.name}' names no marker of model '{model.name}' (closest in the model: "
                               f"{near_m}; in the marker file: {near_d})", path=setup_path, line=t.line)
         if t.apply:
@@ -891,7 +891,8 @@ def _marker_ik_from_tasks(model, marker_tasks, coordinate_tasks, settings, *, da
     applied = [t for t in coordinate_tasks if t.apply]
     for t in coordinate_tasks:
         if t.name not in model.coordinate_names:
-            near = ", ".join(difflib_close(t.name, model.coordinate_names)) or "none close"
+            near = ", ".join(difflib_close(t.name, model.coordinate_names)) or _none_close(model.coordinate_names,
+                                                                                             "coordinates")
             raise ConfigError(f"coordinate task '{t.name}' names no coordinate of model '{model.name}' (closest: {near})",
                               path=setup_path, line=t.line)
     from_file = [t.name for t in applied if t.value_type == "from_file"]
@@ -914,9 +915,15 @@ def _marker_ik_from_tasks(model, marker_tasks, coordinate_tasks, settings, *, da
     return MarkerIK(model, weights, ctasks, settings)
 
 
+def _none_close(valid, what: str = "markers", shown: int = 5) -> str:
+    """'none close; 41 markers: a, b, c, d, e ...': when no name is like the unknown one, what there is."""
+    valid = list(valid)
+    return f"none close; {len(valid)} {what}: " + ", ".join(valid[:shown]) + (" ..." if len(valid) > shown else "")
+
+
 def difflib_close(name: str, valid, n: int = 3) -> list[str]:
-    import difflib
-    return difflib.get_close_matches(name, list(valid), n=n, cutoff=0.5)
+    """Names of ``valid`` like ``name`` (:func:`imukin.errors.close_names`: unrelated names are left out)."""
+    return close_names(name, valid, n)
 
 
 def _solve_markers(ik, table, frames, progress, source):

@@ -211,3 +211,11 @@ def test_coordinate_task_from_file(trial, capsys):
     p.write_text(p.read_text().replace("<coordinate_file>coords.mot</coordinate_file>", "<coordinate_file />"))
     rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "r2"], capsys)
     assert rc == 2 and "knee_angle_r" in err and "from_file" in err
+
+
+def test_unknown_marker_unlike_any_lists_what_there_is(trial, capsys):
+    """A marker task like no marker (ratio < 0.6): no unrelated 'closest' names, the counts and a few names."""
+    err = _bad(trial, capsys, edit=lambda s: s.replace('<IKMarkerTask name="R.Heel">',
+                                                       '<IKMarkerTask name="R.Shoulder">'))
+    assert "marker task 'R.Shoulder'" in err and "R.Shank" not in err
+    assert "in the marker file: none close; 41 markers: R.ASIS, L.ASIS" in err

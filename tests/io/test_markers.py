@@ -698,3 +698,20 @@ def test_inspect_says_when_units_mm_hold_metres(tmp_path):
     assert not any("Units" in n for n in inspect_file(src).notes)
     notes = inspect_file(_relabel_units(src, tmp_path / "ex_mm.trc", "mm")).notes
     assert any("Units say mm" in n and "look like m " in n for n in notes), notes
+
+
+# ------------------------------------------------------------------ unknown marker names
+
+def test_unknown_marker_suggests_only_similar_names():
+    """'R.Shoulder' is like no marker of walk1 (difflib ratio < 0.6 against all): no suggestion, but the
+    count and a few of the file's markers; a near miss gets the near names only."""
+    import difflib
+    tab = read_trc(need(GAIT / "subject01_walk1.trc"))
+    assert max(difflib.SequenceMatcher(None, "R.Shoulder", n).ratio() for n in tab.names) < 0.6
+    with pytest.raises(InputError) as e:
+        tab.index("R.Shoulder")
+    msg = str(e.value)
+    assert "closest" not in msg and "R.Shank" not in msg.split("markers:")[0]
+    assert "41 markers: R.ASIS, L.ASIS, V.Sacral" in msg
+    with pytest.raises(InputError, match=r"no marker 'R\.Hel'; closest: R\.Heel$"):
+        tab.index("R.Hel")   # not R.Temple (ratio 0.62, far below R.Heel's 0.91)

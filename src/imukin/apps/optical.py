@@ -102,9 +102,15 @@ def _file(p: Path | None, what: str) -> Path | None:
 
 
 def _close(name: str, valid) -> str:
-    import difflib
-    near = difflib.get_close_matches(name, list(valid), n=3, cutoff=0.5)
-    return ", ".join(near) if near else "none close"
+    from imukin.errors import close_names
+    near = close_names(name, valid)
+    return ", ".join(near) if near else _few(valid)
+
+
+def _few(valid, shown: int = 5) -> str:
+    """'none close; 41 markers: a, b, c, d, e ...' (what the file or model has, when no name is like it)."""
+    valid = list(valid)
+    return f"none close; {len(valid)} markers: " + ", ".join(valid[:shown]) + (" ..." if len(valid) > shown else "")
 
 
 # ----------------------------------------------------------------------------------------------- stages

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from imukin.errors import ConfigError, InputError, ModelError
+from imukin.errors import ConfigError, InputError, ModelError, names_hint
 from imukin.io.files import atomic_write_text, check_outputs, output_group
 from imukin.io.opensim_xml import closest
 from imukin.io.scale_setup import ScaleSetup, read_scale_setup
@@ -159,18 +159,15 @@ def _marker_index(table, name: str, what: str) -> int:
     names = list(table.names)
     if name in names:
         return names.index(name)
-    near = closest(name, names)
     raise InputError(f"{what}: marker '{name}' is not in the marker file",
-                     path=getattr(table, "source", None), hint=f"closest: {near}" if near else
-                     f"the file has {len(names)} markers")
+                     path=getattr(table, "source", None), hint=names_hint(name, names))
 
 
 def _model_marker(model: Model, name: str, what: str, path, line=None) -> Marker:
     if name in model.marker_names:
         return model.marker(name)
-    near = closest(name, model.marker_names)
     raise ConfigError(f"{what}: marker '{name}' is not in the model's marker set", path=path, line=line,
-                     hint=f"closest: {near}" if near else f"the model has {len(model.markers)} markers")
+                      hint=names_hint(name, model.marker_names, owner="the model"))
 
 
 def average_markers(table, t0: float, t1: float) -> np.ndarray:

@@ -27,13 +27,12 @@ marks them and a warning names the frames.
 
 from __future__ import annotations
 
-import difflib
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from imukin.errors import InputError
+from imukin.errors import InputError, close_names
 from imukin.io.table import MotionTable
 from imukin.ik import marker_kernels as mk
 from imukin.ik.solver import _stretch_text, stretches
@@ -682,7 +681,7 @@ class StreamingMarkerIK:
 def _unknown_text(kind: str, names: list[str], valid: list[str], where: str, only_hint: bool = False) -> str:
     parts = []
     for n in names[:6]:
-        near = difflib.get_close_matches(n, valid, n=3, cutoff=0.5)
+        near = close_names(n, valid)
         parts.append(f"'{n}'" + (f" (closest: {', '.join(near)})" if near else ""))
     more = f" and {len(names) - 6} more" if len(names) > 6 else ""
     if only_hint:

@@ -8,7 +8,6 @@ reads it, with every case OpenSim passes silently made an error or a warning tha
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import warnings
@@ -17,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from imukin.errors import InputError
+from imukin.errors import InputError, names_hint
 from imukin.io.files import atomic_write_text, parse_columns, read_text
 
 __all__ = ["MarkerTable", "AnalogData", "MarkerEvent", "read_trc", "write_trc", "read_c3d", "read_markers",
@@ -219,10 +218,8 @@ def _index(names: list[str], name: str, what: str, source) -> int:
     try:
         return names.index(name)
     except ValueError:
-        close = difflib.get_close_matches(name, names, n=3, cutoff=0.5)
-        hint = (f"closest: {', '.join(close)}" if close else
-                f"the file has {len(names)}: {', '.join(names[:12])}{' ...' if len(names) > 12 else ''}")
-        raise InputError(f"no {what} '{name}'", path=source, hint=hint) from None
+        raise InputError(f"no {what} '{name}'", path=source,
+                         hint=names_hint(name, names, what + "s", "the file")) from None
 
 
 # ---------------------------------------------------------------- TRC

@@ -71,11 +71,9 @@ class Model:
         try:
             return self.markers[self._marker_index[name]]
         except KeyError:
-            import difflib
-            near = difflib.get_close_matches(name, self.marker_names, n=3)
+            from imukin.errors import names_hint
             raise ModelError(f"model '{self.name}' has no marker '{name}'", path=self.source,
-                             hint=("closest: " + ", ".join(near)) if near else
-                             f"the model has {len(self.markers)} markers") from None
+                             hint=names_hint(name, self.marker_names, owner="the model")) from None
 
     def marker_frame(self, name: str) -> int:
         """Node index of the frame a marker is fixed in."""

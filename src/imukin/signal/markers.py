@@ -37,7 +37,6 @@ time); rigid and PCA fill them only with ``fill_ends=True``.
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import tomllib
@@ -46,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from imukin.errors import ConfigError, InputError
+from imukin.errors import ConfigError, InputError, close_names
 
 __all__ = ["METHODS", "MarkerGap", "GapFillResult", "PcaSettings", "fill_spline", "fill_pattern", "fill_rigid",
            "fill_pca", "fill_gaps", "read_segments", "check_segments", "marker_gaps"]
@@ -429,7 +428,7 @@ def fill_pca(pos, targets=None, *, settings: PcaSettings = PcaSettings(), fill_e
 # ---------------------------------------------------------------------------------------------- segments
 
 def _closest(name: str, names: Sequence[str]) -> str:
-    near = difflib.get_close_matches(name, list(names), n=3, cutoff=0.5)
+    near = close_names(name, names)
     return f"'{name}' (closest: {', '.join(near)})" if near else f"'{name}'"
 
 
