@@ -331,3 +331,41 @@ def test_a_weak_lag_correlation_is_not_silent():
     with pytest.warns(UserWarning, match="the lag is unreliable"):
         res = compare(a, b, max_lag_s=100.0)
     assert any("unreliable" in n for n in res.notes)
+
+
+def _noisy_pair(n: int, shift: int = 0, seed: int = 0):
+    """Reference: two smooth angles at 100 Hz [deg]; test: the same plus seeded noise, delayed ``shift`` samples
+    (test(t) = reference(t - shift / 100)), on the same clock."""
+    t = np.arange(n) / 100.0
+
+    def f(tt):
+        return np.column_stack([30 * np.sin(2 * np.pi * 0.7 * tt + 0.3) + 5 * tt,
+                                10 * np.cos(np.pi * 0.7 * tt) * np.exp(-tt)])
+    noise = np.random.default_rng(seed).normal(0.0, 0.5, (n, 2))
+    ref = MotionTable(t, ["a", "b"], f(t), True)
+    test = MotionTable(t.copy(), ["a", "b"], f(t - shift / 100.0) + noise, True)
+    return test, ref
+
+
+def test_xcorr_in_step_keeps_every_common_frame():
+    """Tables in step (true lag 0) whose xcorr estimate is a fraction of a sample off 0: every one of the
+    301 shared frames is compared, as with --sync none (an edge frame used to be lost)."""
+    test, ref = _noisy_pair(301)
+    res = compare(test, ref, sync="xcorr")
+    assert res.lag_s != 0.0 and abs(res.lag_s) < 0.005   # the estimate: sub-sample, not exactly 0
+    np.testing.assert_array_equal(res.time_s, ref.time_s)
+    assert all(s.n_frames == 301 for s in res.coordinates)
+    none = compare(test, ref, sync="none")
+    np.testing.assert_array_equal(none.time_s, ref.time_s)
+    noise = test.values - ref.values   # with one clock, the RMSE is the noise's over all 301 frames
+    for k, s in enumerate(none.coordinates):
+        assert s.n_frames == 301 and s.rmse == pytest.approx(np.sqrt(np.mean(noise[:, k] ** 2)), rel=1e-12)
+
+
+def test_xcorr_whole_sample_lag_keeps_only_the_overlap():
+    """A test 5 samples late: the overlap is 301 - 5 frames, no edge frame extrapolated."""
+    test, ref = _noisy_pair(301, shift=5)
+    res = compare(test, ref, sync="xcorr")
+    assert res.lag_s == pytest.approx(0.05, abs=0.003)
+    # test(t) = reference(t - 0.05): the test covers reference times -0.05 .. 2.95 s, so frames 0 .. 2.95 s
+    np.testing.assert_array_equal(res.time_s, ref.time_s[:296])

@@ -13,8 +13,10 @@ tool), aligns them in time and returns a :class:`ComparisonResult`:
   the common coordinates, each weighted equally; the best lag refined to sub-sample precision by the
   vertex of the parabola through the peak and its neighbours). A best lag beyond ``max_lag_s`` is refused
   (the message gives the best lag within the limit too). ``sync="none"`` takes the two clocks as one.
-- **Common times.** The reference's own time stamps inside the overlap of the two (after the lag); the
-  test is linearly interpolated onto them. A value next to a NaN stays NaN (gaps are never bridged).
+- **Common times.** The reference's own time stamps inside the overlap of the two (after the lag; a lag
+  under half a test sample keeps the frames within the lag of the ends, at the end sample, so tables in
+  step lose no edge frame to a lag estimate of a fraction of a sample); the test is linearly interpolated
+  onto them. A value next to a NaN stays NaN (gaps are never bridged).
 - **Offsets.** ``offset="static"`` subtracts from the test, per coordinate, the mean difference over
   ``static_window`` (reference clock, s; default the first second of the overlap); ``"mean"`` the mean
   difference over the whole overlap (the bias is then 0 by construction). The value removed is always
@@ -475,7 +477,12 @@ def compare(test, reference, coords=None, *, sync: str = "xcorr", offset: str = 
             notes.append(msg)
     ts = t_t - lag
     lo, hi = max(ts[0], t_r[0]), min(ts[-1], t_r[-1])
-    keep = (t_r >= lo - 1e-9) & (t_r <= hi + 1e-9)
+    # a sub-sample lag (the xcorr estimate of two tables in step is rarely exactly 0) must not cost the edge
+    # frames the unshifted clocks share: a reference frame within |lag| of the test's ends takes the end
+    # sample (the clip below), an error no larger than the lag's own uncertainty
+    dt_test = float(np.median(np.diff(t_t)))
+    tol = abs(lag) + 1e-9 if abs(lag) < 0.5 * dt_test else 1e-9
+    keep = (t_r >= lo - tol) & (t_r <= hi + tol)
     if keep.sum() < 2:
         raise InputError(f"the test ({tname}, {t_t[0]:g}-{t_t[-1]:g} s{f', lag {lag:+.3f} s' if lag else ''}) "
                          f"and the reference ({rname}, {t_r[0]:g}-{t_r[-1]:g} s) have no common time span",
