@@ -114,7 +114,32 @@ def _few(valid, shown: int = 5) -> str:
 
 
 # ----------------------------------------------------------------------------------------------- stages
-def _fill_stage(name: str, src: Path, odir: Path, s: OpticalSettings) -> tuple[Stage, Path, Path]:
+class _StageProgress:
+    """The CLI's progress reporter with the stage's name before each phase ("marker-ik: solving"), so the
+    label follows the chain (fill, scale, IK, write) instead of the one it started with."""
+
+    def __init__(self, progress, stage: str):
+        self.progress, self.stage = progress, stage
+
+    def phase(self, text: str) -> None:
+        phase = getattr(self.progress, "phase", None)
+        if phase is not None:
+            phase(f"{self.stage}: {text}")
+
+    def __call__(self, done: int, total: int) -> None:
+        if callable(self.progress):
+            self.progress(done, total)
+
+
+def _announced(stage: Stage, progress) -> Stage:
+    """``stage`` whose run first names it on the progress reporter."""
+    def run(inner=stage.run, rep=_StageProgress(progress, stage.name)) -> list[str]:
+        rep.phase("starting")
+        return inner()
+    return replace(stage, run=run)
+
+
+def _fill_stage(name: str, src: Path, odir: Path, s: OpticalSettings, progress=None) -> tuple[Stage, Path, Path]:
     """Fill ``src``'s gaps into ``<odir>/<stem>_filled.trc`` and report every gap in ``<stem>_gaps.json``."""
     out = odir / f"{src.stem}_filled.trc"
     rep = odir / f"{src.stem}_gaps.json"
@@ -126,8 +151,11 @@ def _fill_stage(name: str, src: Path, odir: Path, s: OpticalSettings) -> tuple[S
         from imukin.io.files import output_group
         from imukin.io.markers import read_markers, write_trc
         from imukin.signal.markers import fill_gaps, read_segments
+        rep_ = _StageProgress(progress, name)
+        rep_.phase(f"reading {src.name}")
         table = read_markers(src)
         segs = read_segments(s.segments, table.names) if s.segments else None
+        rep_.phase(f"filling gaps ({s.fill})")
         res = fill_gaps(table.positions_m, method=s.fill, max_gap_frames=s.max_gap_frames, segments=segs,
                         rate_hz=table.rate_hz, names=table.names, fill_ends=s.fill_ends)
         fn, t = table.frame_numbers, table.time_s
@@ -138,6 +166,7 @@ def _fill_stage(name: str, src: Path, odir: Path, s: OpticalSettings) -> tuple[S
                "markers": len(table.names), "frames": len(t), "rate_hz": float(table.rate_hz),
                "gaps_by_method": res.by_method, "missing_marker_frames": res.missing_frames, "gaps": gaps}
         units = table.units if table.units in ("mm", "m") else "mm"
+        rep_.phase(f"writing {out.name}")
         with output_group():
             write_trc(table.with_positions(res.positions), out, units=units, overwrite=True)
             atomic_write_text(rep, json.dumps(doc, indent=1) + "\n", overwrite=True)
@@ -178,6 +207,7 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
     from imukin.io.scale_setup import read_scale_setup
     from imukin.model import load_marker_set, load_osim
     odir = Path(odir)
+    _StageProgress(progress, "pipeline").phase("checking the inputs (setups, models, trials)")
     if s.fill not in FILL_METHODS:
         raise ConfigError(f"fill method '{s.fill}' is not one of {', '.join(FILL_METHODS)}")
     if isinstance(s.max_gap_frames, bool) or not isinstance(s.max_gap_frames, int) or s.max_gap_frames < 0:
@@ -225,7 +255,8 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
         filled = {}
         for k, src in enumerate(dict.fromkeys(statics.values())):
             if fill:
-                st, out, rep = _fill_stage("fill-static" if k == 0 else f"fill-static-{k + 1}", src, odir, s)
+                st, out, rep = _fill_stage("fill-static" if k == 0 else f"fill-static-{k + 1}", src, odir, s,
+                                            progress)
                 stages.append(st)
                 reports["static" if k == 0 else f"static-{k + 1}"] = rep
                 filled[src] = out
@@ -261,7 +292,7 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
             from imukin.calibration.scale import run_scale_setup
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")   # the warnings come back in the result and go into the lines
-                res = run_scale_setup(setup, out, overwrite=True)
+                res = run_scale_setup(setup, out, overwrite=True, progress=_StageProgress(progress, "scale"))
             return [f"warning: {w}" for w in res.warnings] + res.summary().splitlines()
 
         stages.append(Stage("scale", scale_inputs, {"mass_kg": gm.mass_kg}, outs, do_scale))
@@ -318,7 +349,7 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
                               f"{_close(t.name, model_markers)}; in {trial.name}: {_close(t.name, trial_names)})",
                               path=ik_setup.path, line=t.line)
     if fill:
-        st, trial_used, rep = _fill_stage("fill-trial", trial, odir, s)
+        st, trial_used, rep = _fill_stage("fill-trial", trial, odir, s, progress)
         stages.append(st)
         reports["trial"] = rep
     else:
@@ -341,8 +372,9 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
         from imukin.workflow import run_marker_ik_setup
         with output_group():
             out = run_marker_ik_setup(run_ik, ik_model if ik_model is not None else ik_model_path, odir,
-                                      overwrite=True, progress=progress)
+                                      overwrite=True, progress=_StageProgress(progress, "marker-ik"))
             res = out.result
+            _StageProgress(progress, "marker-ik").phase("writing the error plot and summary")
             plot_marker_errors(res.time_s, res.rms_m, res.max_m, plot, title=f"{ik_setup.name}: marker error")
             doc = {"markers": list(res.marker_names), "frames": res.n_frames,
                    "time_s": [float(res.time_s[0]), float(res.time_s[-1])],
@@ -366,7 +398,8 @@ def optical_stages(s: OpticalSettings, odir: str | os.PathLike, *, progress=None
             if seen.setdefault(p.name, st.name) != st.name:
                 raise ConfigError(f"stages {seen[p.name]} and {st.name} would both write {p.name} in {odir}",
                                   hint="give the trials (or the setups' output files) different names")
-    return OpticalPlan(stages, final_model, mot, errors, plot, summary, reports, html)
+    return OpticalPlan([_announced(st, progress) for st in stages], final_model, mot, errors, plot, summary, reports,
+                       html)
 
 
 def _nan(x) -> float | None:

@@ -501,11 +501,17 @@ def _marker_set_text(markers: list[Marker]) -> str:
 
 # ------------------------------------------------------------------------------------------------ the tool
 def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | None = None, overwrite: bool = False,
-                    *, write: bool = True) -> ScaleRunResult:
+                    *, write: bool = True, progress=None) -> ScaleRunResult:
     """Run an OpenSim Scale setup file (see the module docstring). ``output`` replaces the final model file
     (the MarkerPlacer's ``output_model_file`` when it runs, else the ModelScaler's). Every output is checked
     before anything is written and all are written together, or none. ``setup_path`` may be a
-    :class:`ScaleSetup` already read (e.g. with its marker files or outputs replaced)."""
+    :class:`ScaleSetup` already read (e.g. with its marker files or outputs replaced). ``progress``: a
+    reporter with a ``phase(text)`` method (the CLI's), told each step (load, scale, place markers, write)."""
+    def phase(text: str) -> None:
+        if hasattr(progress, "phase"):
+            progress.phase(text)
+
+    phase(f"reading {Path(setup_path).name if not isinstance(setup_path, ScaleSetup) else setup_path.path.name}")
     setup = setup_path if isinstance(setup_path, ScaleSetup) else read_scale_setup(setup_path)
     notes: list[str] = []
 
@@ -515,6 +521,7 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
 
     if setup.model_file is None:
         raise ConfigError("GenericModelMaker: <model_file> is not set", path=setup.path)
+    phase(f"loading {Path(setup.model_file).name}")
     model = load_osim(setup.model_file)
     if setup.marker_set_file is not None:
         model = load_marker_set(setup.marker_set_file, model)
@@ -548,6 +555,7 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
         if p is None:
             raise ConfigError(f"{what}: <marker_file> is not set", path=setup.path)
         if p not in tables:
+            phase(f"reading {Path(p).name}")
             tables[p] = _read_markers(p)
         return tables[p]
 
@@ -558,6 +566,7 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
     if run_scaler:
         need = "measurements" in sc.scaling_order and any(m.apply for m in sc.measurements)
         table = table_of(sc.marker_file, "ModelScaler") if need else None
+        phase("scaling (ModelScaler)")
         scales, results = compute_scales(model, setup, table, warn)
         tree = scale_model_tree(tree, scales, preserve_mass_distribution=sc.preserve_mass_distribution,
                                 subject_mass_kg=setup.mass_kg, name=name, source=setup.model_file)
@@ -567,13 +576,16 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
     scaled_model = model_from_tree(scaled_tree, setup.model_file)
     placed_markers = None
     if run_placer:
-        placed, placement = place_markers(scaled_model, setup, table_of(pl.marker_file, "MarkerPlacer"), warn)
+        static = table_of(pl.marker_file, "MarkerPlacer")
+        phase("placing markers (MarkerPlacer: static-pose IK)")
+        placed, placement = place_markers(scaled_model, setup, static, warn)
         placed_markers = placed.markers
         placed_tree = model_with_markers_tree(scaled_tree, placed.markers)
     result = ScaleRunResult(setup, scales, results, placed_tree if placed_tree is not None else scaled_tree,
                             placement, [], notes, ["ground"] + list(model.bodies))
     if not write:
         return result
+    phase("writing the scaled model" + (" and placed markers" if run_placer else ""))
     with output_group():
         for key, path in outs.items():
             if key == "scaled_model":

@@ -133,12 +133,16 @@ def run(a) -> list[str]:
         raise ConfigError("--report and -o name the same file")
     check_outputs(paths, overwrite=a.overwrite)
 
+    phase = getattr(getattr(a, "progress", None), "phase", lambda text: None)
+    phase(f"reading {Path(a.input).name}")
     table = _uniform(read_markers(a.input))
     segments = read_segments(a.segments, table.names) if a.segments else None
+    phase(f"filling gaps ({a.method}) in {len(table.names)} markers x {table.n_frames} frames")
     result = fill_gaps(table.positions_m, method=a.method, max_gap_frames=a.max_gap_frames, segments=segments,
                        rate_hz=table.rate_hz, names=table.names, fill_ends=a.fill_ends)
     rows = report_records(result, table)
     units = table.units if table.units in ("mm", "m") else "mm"
+    phase(f"writing {out.name}")
     with output_group():
         write_trc(table.with_positions(result.positions), out, units=units, overwrite=a.overwrite)
         if report is not None:

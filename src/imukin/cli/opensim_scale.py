@@ -25,7 +25,7 @@ def add_arguments(c) -> None:
 
 def run(a) -> list[str]:
     from imukin.calibration.scale import run_scale_setup
-    res = run_scale_setup(a.setup, a.output, overwrite=a.overwrite)
+    res = run_scale_setup(a.setup, a.output, overwrite=a.overwrite, progress=getattr(a, "progress", None))
     if a.json:
         return [json.dumps(res.to_dict())]
     return res.summary().splitlines()
