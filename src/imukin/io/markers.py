@@ -57,8 +57,8 @@ def units_problem(table: "MarkerTable") -> str | None:
     fits = [u for u in ("mm", "cm", "m") if u != table.units and lo <= in_file / UNIT_SCALE[u] <= hi]
     guess = (f"; the numbers look like {fits[0]} (the median would be {in_file / UNIT_SCALE[fits[0]]:.3g} m)"
              if fits else "")
-    return (f"Units say {table.units}, but the markers sit a median {r:.4g} m from the origin (a capture volume "
-            f"is {lo:g}-{hi:g} m){guess}: check the Units of the file")
+    return (f"Units say {table.units}, but the markers sit a median {r:.4g} m from the origin (expected "
+            f"{lo:g}-{hi:g} m){guess}: check the file's Units")
 
 
 @dataclass(frozen=True, eq=False)
