@@ -909,9 +909,13 @@ def _marker_ik_from_tasks(model, marker_tasks, coordinate_tasks, settings, *, da
             ctasks.append(CoordinateTask(t.name, t.weight, time_s=series[t.name][0], values=series[t.name][1]))
         else:
             ctasks.append(CoordinateTask(t.name, t.weight))
+    if not weights and not marker_tasks:
+        raise InputError(f"no marker to track: none of model '{model.name}''s {len(model.marker_names)} markers is "
+                         f"in the marker data ({_none_close(data_names)[len('none close; '):]}; the model's: "
+                         f"{', '.join(model.marker_names[:5])}{' ...' if len(model.marker_names) > 5 else ''})",
+                         path=setup_path, hint="rename the markers (file or model) so they match")
     if not weights:
-        raise ConfigError("no marker to track: no applied IKMarkerTask (and no model marker in the data)",
-                          path=setup_path)
+        raise ConfigError("no marker to track: no applied IKMarkerTask", path=setup_path)
     return MarkerIK(model, weights, ctasks, settings)
 
 

@@ -219,3 +219,17 @@ def test_unknown_marker_unlike_any_lists_what_there_is(trial, capsys):
                                                        '<IKMarkerTask name="R.Shoulder">'))
     assert "marker task 'R.Shoulder'" in err and "R.Shank" not in err
     assert "in the marker file: none close; 41 markers: R.ASIS, L.ASIS" in err
+
+
+def test_no_model_marker_in_the_data_names_both_sides(trial, capsys):
+    """Every marker renamed (markers missing from the whole trial) and no task set: one line naming the
+    model, the counts and a few names of each side; nothing written."""
+    t = trial / "subject01_walk1.trc"
+    lines = t.read_text().splitlines(keepends=True)
+    lines[3] = "\t".join("X" + c if c.strip() and c not in ("Frame#", "Time") else c for c in lines[3].split("\t"))
+    t.write_text("".join(lines))
+    out = trial / "w.mot"
+    rc, so, err = _run(["ik", "--model", trial / "subject01_simbody.osim", "--markers", t, "-o", out], capsys)
+    assert rc == 2 and not out.exists() and not (trial / "w_marker_errors.sto").exists()
+    assert len(err.strip().splitlines()) == 1 and err.startswith("imukin: error: ")
+    assert "none of model 'subject01''s" in err and "41 markers: XR.ASIS, XL.ASIS" in err and "R.ASIS" in err
