@@ -910,8 +910,8 @@ def _marker_ik_from_tasks(model, marker_tasks, coordinate_tasks, settings, *, da
         else:
             ctasks.append(CoordinateTask(t.name, t.weight))
     if not weights and not marker_tasks:
-        raise InputError(f"no marker to track: none of model '{model.name}''s {len(model.marker_names)} markers is "
-                         f"in the marker data ({_none_close(data_names)[len('none close; '):]}; the model's: "
+        raise InputError(f"no marker to track: none of the {len(model.marker_names)} markers of model '{model.name}' "
+                         f"is in the marker data ({_none_close(data_names)[len('none close; '):]}; the model's: "
                          f"{', '.join(model.marker_names[:5])}{' ...' if len(model.marker_names) > 5 else ''})",
                          path=setup_path, hint="rename the markers (file or model) so they match")
     if not weights:

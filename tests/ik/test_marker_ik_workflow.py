@@ -232,4 +232,4 @@ def test_no_model_marker_in_the_data_names_both_sides(trial, capsys):
     rc, so, err = _run(["ik", "--model", trial / "subject01_simbody.osim", "--markers", t, "-o", out], capsys)
     assert rc == 2 and not out.exists() and not (trial / "w_marker_errors.sto").exists()
     assert len(err.strip().splitlines()) == 1 and err.startswith("imukin: error: ")
-    assert "none of model 'subject01''s" in err and "41 markers: XR.ASIS, XL.ASIS" in err and "R.ASIS" in err
+    assert "none of the 39 markers of model 'subject01'" in err and "41 markers: XR.ASIS, XL.ASIS" in err and "R.ASIS" in err
