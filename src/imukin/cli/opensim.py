@@ -8,23 +8,13 @@ The parsers are registered by :func:`register` (the ``opensim`` group) and :func
 from __future__ import annotations
 
 import json
-import sys
 
-__all__ = ["register", "add_ik_marker_options", "cmd_opensim_ik", "cmd_ik_markers", "warnings_to_stderr"]
+from imukin.cli.streams import warnings_to_stderr
+
+__all__ = ["register", "add_ik_marker_options", "cmd_opensim_ik", "cmd_ik_markers"]
 
 _OVERWRITE = "replace existing outputs"
 _JSON = "print the results as JSON on stdout (summary and progress go to stderr)"
-
-
-def warnings_to_stderr(lines: list[str]) -> list[str]:
-    """Print the ``warning: ...`` lines of a summary on stderr; return the others (for stdout).
-
-    stdout holds only what was asked for (the summary, or the JSON with ``--json``), so a pipe or a log
-    parser never takes a warning for a result, and a warning is never lost in a redirected stdout."""
-    warn = [ln for ln in lines if ln.lstrip().startswith("warning:")]
-    if warn:
-        print("\n".join(ln.lstrip() for ln in warn), file=sys.stderr, flush=True)
-    return [ln for ln in lines if not ln.lstrip().startswith("warning:")]
 
 
 def _json_lines(out, lines: list[str]) -> list[str]:

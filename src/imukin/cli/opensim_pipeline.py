@@ -58,5 +58,5 @@ def run(a) -> list[str]:
     if a.json:
         print("\n".join(res.lines), file=sys.stderr, flush=True)
         return [json.dumps(res.to_dict())]
-    from imukin.cli.opensim import warnings_to_stderr
+    from imukin.cli.streams import warnings_to_stderr
     return warnings_to_stderr(res.lines)
