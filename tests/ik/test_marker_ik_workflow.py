@@ -176,7 +176,8 @@ def test_markers_missing_from_the_whole_trial(trial, capsys):
     t.write_text(rename(t.read_text()))
     rc, out, err = _run(["opensim", "ik", trial / "subject01_Setup_IK.xml", "--results-dir", trial / "r"], capsys)
     assert rc == 0, err
-    assert "no data in the whole trial and are not tracked: R.Shank.Front" in out
+    assert "no data in the whole trial and are not tracked: R.Shank.Front" in err  # a warning: stderr
+    assert "warning" not in out and "R.Shank.Front" not in out
     # all the markers of the right shank and foot gone: an error naming what cannot be determined
     def drop(text):
         lines = text.splitlines(keepends=True)
@@ -210,3 +211,25 @@ def test_coordinate_task_from_file(trial, capsys):
     p.write_text(p.read_text().replace("<coordinate_file>coords.mot</coordinate_file>", "<coordinate_file />"))
     rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "r2"], capsys)
     assert rc == 2 and "knee_angle_r" in err and "from_file" in err
+
+
+def test_unknown_marker_unlike_any_lists_what_there_is(trial, capsys):
+    """A marker task like no marker (ratio < 0.6): no unrelated 'closest' names, the counts and a few names."""
+    err = _bad(trial, capsys, edit=lambda s: s.replace('<IKMarkerTask name="R.Heel">',
+                                                       '<IKMarkerTask name="R.Shoulder">'))
+    assert "marker task 'R.Shoulder'" in err and "R.Shank" not in err
+    assert "in the marker file: none close; 41 markers: R.ASIS, L.ASIS" in err
+
+
+def test_no_model_marker_in_the_data_names_both_sides(trial, capsys):
+    """Every marker renamed (markers missing from the whole trial) and no task set: one line naming the
+    model, the counts and a few names of each side; nothing written."""
+    t = trial / "subject01_walk1.trc"
+    lines = t.read_text().splitlines(keepends=True)
+    lines[3] = "\t".join("X" + c if c.strip() and c not in ("Frame#", "Time") else c for c in lines[3].split("\t"))
+    t.write_text("".join(lines))
+    out = trial / "w.mot"
+    rc, so, err = _run(["ik", "--model", trial / "subject01_simbody.osim", "--markers", t, "-o", out], capsys)
+    assert rc == 2 and not out.exists() and not (trial / "w_marker_errors.sto").exists()
+    assert len(err.strip().splitlines()) == 1 and err.startswith("imukin: error: ")
+    assert "none of the 39 markers of model 'subject01'" in err and "41 markers: XR.ASIS, XL.ASIS" in err and "R.ASIS" in err

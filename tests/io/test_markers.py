@@ -62,10 +62,18 @@ def test_real_trc_matches_opensim(opensim, path):
     """Names, time, NaN masks and positions exactly as OpenSim reads them (divided by the unit)."""
     need(path)
     names, time, pos, meta = osim_markers(opensim, path)
-    tab = read_trc(path)
+    if path.name == "std_walking5_markers.trc":
+        # every 10th frame of a 250 Hz trial, renumbered 1, 2, ...: header 250 Hz, rows 0.04 s apart
+        with pytest.warns(UserWarning, match=r"DataRate says 250.000000 Hz but the Time column is spaced at 25 Hz"):
+            tab = read_trc(path)
+        assert tab.rate_hz == pytest.approx(25.0, rel=1e-9)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            tab = read_trc(path)
+        assert tab.rate_hz == float(meta["DataRate"])
     scale = {"mm": 1000.0, "m": 1.0, "cm": 100.0}[tab.units]
     assert tab.units == meta["Units"].strip().lower()
-    assert tab.rate_hz == float(meta["DataRate"])
     assert tab.names == names
     np.testing.assert_array_equal(tab.time_s, time)
     np.testing.assert_array_equal(tab.missing, np.isnan(pos).any(axis=2))
@@ -623,3 +631,87 @@ def test_no_warnings_on_clean_files():
         warnings.simplefilter("error")
         read_trc(need(GAIT / "subject01_walk1.trc"))
         read_c3d(C3D)
+
+
+# ------------------------------------------------------------------ DataRate against the Time column
+
+def test_data_rate_disagreeing_with_time_column_warns_and_uses_time(opensim, tmp_path):
+    """Header 60 Hz, rows 1/100 s apart: a warning names the file and both rates; the times are the Time
+    column's, as OpenSim 4.6's TRCFileAdapter reads them, and so is the rate."""
+    f = tmp_path / "rate.trc"
+    f.write_text(trc_text(["a"], simple_rows(6, 1), rate="60"))
+    with pytest.warns(UserWarning) as rec:
+        tab = read_trc(f)
+    msg = " ".join(str(w.message) for w in rec)
+    assert str(f) in msg and "DataRate says 60 Hz" in msg and "100 Hz" in msg and "Time column" in msg
+    _, time, _, meta = osim_markers(opensim, f)
+    assert float(meta["DataRate"]) == 60.0          # OpenSim keeps the header's number as metadata only ...
+    np.testing.assert_array_equal(tab.time_s, time)  # ... and takes every time from the Time column
+    assert tab.rate_hz == pytest.approx(100.0, rel=1e-12)
+
+
+def test_data_rate_agreeing_with_rounded_times_is_silent(tmp_path):
+    """120 Hz times written with 4 decimals (off by up to 5e-5 s a row) are no disagreement."""
+    n = 600
+    rows = [[i + 1, f"{i / 120:.4f}", "1", "2", "3"] for i in range(n)]
+    f = tmp_path / "r120.trc"
+    f.write_text(trc_text(["a"], rows, rate="120"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tab = read_trc(f)
+    assert tab.rate_hz == 120.0
+
+
+# ------------------------------------------------------------------ inspect: Units against the magnitudes
+
+def _relabel_units(src: Path, dst: Path, units: str) -> Path:
+    """``src`` with line 3's Units cell replaced (nothing else touched)."""
+    lines = src.read_text().splitlines(keepends=True)
+    keys = lines[1].rstrip("\r\n").split("\t")
+    cells = lines[2].rstrip("\r\n").split("\t")
+    cells[keys.index("Units")] = units
+    lines[2] = "\t".join(cells) + "\n"
+    dst.write_text("".join(lines))
+    return dst
+
+
+def test_inspect_says_when_units_m_hold_millimetres(tmp_path, capsys):
+    """walk1 (mm, markers about 1.2 m from the origin) relabelled Units m: the numbers are 1000x too big
+    for metres, and inspect says they look like mm; the true file has no such note."""
+    from imukin.cli.main import main
+    walk = need(GAIT / "subject01_walk1.trc")
+    assert not any("Units" in n for n in inspect_file(walk).notes)
+    f = _relabel_units(walk, tmp_path / "walk_m.trc", "m")
+    assert main(["inspect", str(f)]) == 0
+    out = capsys.readouterr().out
+    tab = read_trc(walk)
+    r = np.median(np.linalg.norm(tab.positions_m[~tab.missing], axis=1))  # metres, from the true file
+    line = next(ln for ln in out.splitlines() if "Units say m" in ln)
+    assert "look like mm" in line and f"{1000 * r:.4g} m from the origin" in line, line
+    assert main(["inspect", str(f), "--json"]) == 0
+    assert any("look like mm" in n for n in json.loads(capsys.readouterr().out)["notes"])
+
+
+def test_inspect_says_when_units_mm_hold_metres(tmp_path):
+    """exampleFormat.trc is in metres; relabelled mm its markers sit 1000x too close to the origin."""
+    src = HERE / "exampleFormat.trc"
+    assert not any("Units" in n for n in inspect_file(src).notes)
+    notes = inspect_file(_relabel_units(src, tmp_path / "ex_mm.trc", "mm")).notes
+    assert any("Units say mm" in n and "look like m " in n for n in notes), notes
+
+
+# ------------------------------------------------------------------ unknown marker names
+
+def test_unknown_marker_suggests_only_similar_names():
+    """'R.Shoulder' is like no marker of walk1 (difflib ratio < 0.6 against all): no suggestion, but the
+    count and a few of the file's markers; a near miss gets the near names only."""
+    import difflib
+    tab = read_trc(need(GAIT / "subject01_walk1.trc"))
+    assert max(difflib.SequenceMatcher(None, "R.Shoulder", n).ratio() for n in tab.names) < 0.6
+    with pytest.raises(InputError) as e:
+        tab.index("R.Shoulder")
+    msg = str(e.value)
+    assert "closest" not in msg and "R.Shank" not in msg.split("markers:")[0]
+    assert "41 markers: R.ASIS, L.ASIS, V.Sacral" in msg
+    with pytest.raises(InputError, match=r"no marker 'R\.Hel'; closest: R\.Heel$"):
+        tab.index("R.Hel")   # not R.Temple (ratio 0.62, far below R.Heel's 0.91)

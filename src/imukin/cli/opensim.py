@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 
+from imukin.cli.streams import warnings_to_stderr
+
 __all__ = ["register", "add_ik_marker_options", "cmd_opensim_ik", "cmd_ik_markers"]
 
 _OVERWRITE = "replace existing outputs"
@@ -51,7 +53,8 @@ def cmd_opensim_ik(a) -> list[str]:
     from imukin.workflow import run_marker_ik_setup
     out = run_marker_ik_setup(a.setup, a.model, a.results_dir, a.overwrite, progress=a.progress)
     lines = out.lines + _outputs(out)
-    return _json_lines(out, lines) if a.json else lines
+    shown = warnings_to_stderr(lines)
+    return _json_lines(out, lines) if a.json else shown
 
 
 def cmd_ik_markers(a) -> list[str]:
@@ -63,7 +66,8 @@ def cmd_ik_markers(a) -> list[str]:
     out = native_marker_ik(a.model, a.markers, a.output, tasks=a.tasks, time_s=a.time, overwrite=a.overwrite,
                            progress=a.progress)
     lines = out.lines + _outputs(out)
-    return _json_lines(out, lines) if getattr(a, "json", False) else lines
+    shown = warnings_to_stderr(lines)
+    return _json_lines(out, lines) if getattr(a, "json", False) else shown
 
 
 def register(sub) -> None:

@@ -8,7 +8,6 @@ reads it, with every case OpenSim passes silently made an error or a warning tha
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import warnings
@@ -17,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from imukin.errors import InputError
+from imukin.errors import InputError, names_hint
 from imukin.io.files import atomic_write_text, parse_columns, read_text
 
 __all__ = ["MarkerTable", "AnalogData", "MarkerEvent", "read_trc", "write_trc", "read_c3d", "read_markers",
-           "UNIT_SCALE", "unit_scale"]
+           "UNIT_SCALE", "unit_scale", "units_problem"]
 
 #: Length unit -> units per metre (a file's numbers are divided by it); the spellings OpenSim's ``Units`` accepts.
 UNIT_SCALE = {"mm": 1000.0, "millimeters": 1000.0, "cm": 100.0, "centimeters": 100.0, "m": 1.0, "meters": 1.0}
@@ -35,6 +34,31 @@ def unit_scale(units: str, *, path=None, line: int | None = None, what: str = "U
         raise InputError(f"{what} '{units}' is not a length unit imukin reads", path=path, line=line,
                          hint="use mm, cm or m (OpenSim's spellings: mm/millimeters, cm/centimeters, m/meters)")
     return _CANONICAL.get(key, key), UNIT_SCALE[key]
+
+
+#: median distance [m] of the markers from the lab origin that motion capture can give: a trial outside it
+#: was almost surely read in the wrong unit (mm read as m puts a 1 m distance at 1000 m)
+PLAUSIBLE_DISTANCE_M = (0.02, 20.0)
+
+
+def units_problem(table: "MarkerTable") -> str | None:
+    """A sentence when the file's Units look inconsistent with its numbers, else None.
+
+    The test: the median distance of the present markers from the origin [m] outside PLAUSIBLE_DISTANCE_M;
+    the sentence names the unit that would put it inside (e.g. "Units m, but the numbers look like mm")."""
+    p = table.positions_m[~table.missing]
+    if p.size == 0:
+        return None
+    r = float(np.median(np.linalg.norm(p, axis=1)))
+    lo, hi = PLAUSIBLE_DISTANCE_M
+    if lo <= r <= hi or r == 0.0:
+        return None
+    in_file = r * UNIT_SCALE[table.units]
+    fits = [u for u in ("mm", "cm", "m") if u != table.units and lo <= in_file / UNIT_SCALE[u] <= hi]
+    guess = (f"; the numbers look like {fits[0]} (the median would be {in_file / UNIT_SCALE[fits[0]]:.3g} m)"
+             if fits else "")
+    return (f"Units say {table.units}, but the markers sit a median {r:.4g} m from the origin (expected "
+            f"{lo:g}-{hi:g} m){guess}: check the file's Units")
 
 
 @dataclass(frozen=True, eq=False)
@@ -194,10 +218,8 @@ def _index(names: list[str], name: str, what: str, source) -> int:
     try:
         return names.index(name)
     except ValueError:
-        close = difflib.get_close_matches(name, names, n=3, cutoff=0.5)
-        hint = (f"closest: {', '.join(close)}" if close else
-                f"the file has {len(names)}: {', '.join(names[:12])}{' ...' if len(names) > 12 else ''}")
-        raise InputError(f"no {what} '{name}'", path=source, hint=hint) from None
+        raise InputError(f"no {what} '{name}'", path=source,
+                         hint=names_hint(name, names, what + "s", "the file")) from None
 
 
 # ---------------------------------------------------------------- TRC
@@ -329,9 +351,37 @@ def read_trc(path: str | os.PathLike) -> MarkerTable:
         if nf != n:
             warnings.warn(f"{path}:3: NumFrames says {meta['NumFrames']} but the file has {n} data rows; "
                           f"the {n} rows are read (OpenSim ignores NumFrames too)", stacklevel=2)
+    rate = _time_column_rate(path, meta["DataRate"], rate, t, frames)
     pos = vals[:, 2:].reshape(n, m, 3) / scale
     return MarkerTable(time_s=t, names=names, positions_m=pos, rate_hz=rate, units=units,
                        frame_numbers=frames.astype(np.int64), source=str(path))
+
+
+#: DataRate and the Time column disagree when they differ by more than this fraction (times written with
+#: 4-6 decimals are off by far less)
+RATE_MISMATCH = 0.01
+
+
+def _time_column_rate(path, text: str, rate_hz: float, t: np.ndarray, frames: np.ndarray) -> float:
+    """The rate [Hz] the Time column says (median step per ``Frame#`` step, so frame gaps count), with a warning
+    naming the file and both rates when it disagrees with the header's DataRate by more than RATE_MISMATCH
+    (by the median step and by the whole span); DataRate when they agree.
+    The Time column wins, as in OpenSim 4.6: TRCFileAdapter takes each row's time from it and keeps
+    DataRate as metadata only (IK and scaling select frames by those times)."""
+    df = np.diff(frames)
+    if t.size < 2 or (df <= 0).any():
+        return rate_hz
+    # the span over the frame steps is immune to rounded times (0.017, 0.016, 0.017 ... at 60 Hz), the median
+    # step to one odd row (a last frame kept out of step); the rates agree when either does
+    from_span = float(frames[-1] - frames[0]) / float(t[-1] - t[0])
+    from_time = float(1.0 / np.median(np.diff(t) / df))
+    if min(abs(from_span - rate_hz), abs(from_time - rate_hz)) <= RATE_MISMATCH * rate_hz:
+        return rate_hz
+    warnings.warn(f"{path}:3: DataRate says {text} Hz but the Time column is spaced at {from_time:.6g} Hz "
+                  f"({t.size} rows, {t[0]:g}-{t[-1]:g} s); imukin uses the Time column's times and "
+                  f"rate, as OpenSim's TRCFileAdapter takes each row's time from it; correct DataRate (or the "
+                  f"times)", stacklevel=3)
+    return from_time
 
 
 def _fmt(v: float) -> str:
