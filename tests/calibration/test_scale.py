@@ -333,6 +333,12 @@ def _only_inputs(folder: Path) -> None:
     (lambda t: t.replace("<scaling_order> measurements manualScale </scaling_order>",
                          "<scaling_order> measurements manualscale </scaling_order>"),
      ["<scaling_order>", "'manualscale'"]),
+    # a body unlike any in the model is ignored beside real ones (the patellas), but a measurement or a manual
+    # scale left with nothing to scale is a setup for another model
+    (lambda t: t.replace('<BodyScale name="pelvis">', '<BodyScale name="banana">', 1),
+     ["measurement 'pelvis' scales no body", "banana"]),
+    (lambda t: t.replace("<segment> tibia_r </segment>", "<segment> banana </segment>"),
+     ["ScaleSet", "body 'banana'", "does not have"]),
 ])
 def test_bad_setup_is_one_line_exit_2_nothing_written(tmp_path, capsys, edit, expect):
     setup = _write_setup(tmp_path, edit)

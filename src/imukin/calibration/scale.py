@@ -283,9 +283,22 @@ def compute_scales(model: Model, setup: ScaleSetup, table, warn) -> tuple[dict[s
         if m.apply:
             known[m.name] = set(_check_bodies(list(m.bodies), model, f"measurement '{m.name}'", setup.path, warn,
                                               m.body_line))
+            if m.bodies and not known[m.name]:
+                # a body unlike any in the model is ignored beside real ones (gait2392's patella in a gait2354
+                # setup); a measurement left with no body at all can only be a setup for another model
+                raise ConfigError(f"measurement '{m.name}' scales no body of model '{model.name}' (its bodies: "
+                                  f"{', '.join(m.bodies)})", path=setup.path, line=m.body_line(next(iter(m.bodies))),
+                                  hint=f"name bodies of the model ({len(model.bodies)}: "
+                                       f"{', '.join(list(model.bodies)[:6])}, ...) or set <apply> false")
     manual = [s for s in sc.manual_scales if s.apply]
     at = {s.segment: s.line for s in manual}
     keep = set(_check_bodies([s.segment for s in manual], model, "ScaleSet", setup.path, warn, at.get))
+    for s in manual:
+        if s.segment not in keep:
+            raise ConfigError(f"ScaleSet: a manual scale for body '{s.segment}', which model '{model.name}' does "
+                              "not have", path=setup.path, line=s.line,
+                              hint=f"name a body of the model ({', '.join(list(model.bodies)[:6])}, ...) or remove "
+                                   "it (OpenSim would ignore it without a word)")
     for step in sc.scaling_order:
         if step == "measurements":
             if not any(m.apply for m in sc.measurements):
