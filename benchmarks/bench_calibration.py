@@ -8,6 +8,7 @@ the movement, mean over the seeds.
 
 Usage: nice .venv/bin/python benchmarks/bench_calibration.py [--seeds 10] [--mispose 0 3 6]
        [--motions walking sit-to-stand] [--mag 0 3] [--axes-only]
+       nice .venv/bin/python benchmarks/bench_calibration.py --sixd [--seeds 10] [--motions walking sit-to-stand]
 """
 
 from __future__ import annotations
@@ -74,6 +75,38 @@ def axes():
     return lines
 
 
+def sixd(seeds, motion_names):
+    """Whole-body 6D (VQF without magnetometer: every sensor its own heading) against 9D on the same trial."""
+    import tests.calibration.sixd_sim as S
+    d = Path(tempfile.mkdtemp())
+    truth, model = M.models(d)
+    motions = {"walking": lambda: M.walking_motion(walk_s=10.0), "sit-to-stand": M.sit_to_stand_motion}
+    cases = [("9D", True, None), ("6D, no per-sensor heading", False, None),
+             ("6D, per-sensor heading (accelerometers)", False, "raw")]
+    lines = []
+    for mname in motion_names:
+        motion = motions[mname]()
+        for refine in (False, True):
+            res = {c[0]: [] for c in cases}
+            for seed in range(seeds):
+                sim = S.raw_trial(truth, motion, seed=seed)
+                for name, mag, ps in cases:
+                    res[name].append(S.errors(model, truth, motion, seed, mag=mag, per_sensor=ps, refine=refine,
+                                              sim=sim))
+            means = {k: np.array([r.mean() for r in v]) for k, v in res.items()}
+            ratio = means[cases[2][0]] / means["9D"]
+            lines += [f"\n{mname}, {'static+heading+movement' if refine else 'static+heading'}, mems-industrial "
+                      f"errors, VQF; mean RMSE over the 13 coordinates [deg], {seeds} seeds\n",
+                      "| case | median | min | max |", "|---|---|---|---|"]
+            lines += [f"| {k} | {np.median(v):.3f} | {v.min():.3f} | {v.max():.3f} |" for k, v in means.items()]
+            lines.append(f"| 6D per-sensor / 9D ratio | {np.median(ratio):.2f} | {ratio.min():.2f} | {ratio.max():.2f} |")
+            per = {k: np.median(np.array(v), axis=0) for k, v in res.items()}
+            lines += ["", "| coordinate | " + " | ".join(per) + " |", "|---|" + "---|" * len(per)]
+            lines += [f"| {j} | " + " | ".join(f"{per[k][i]:.2f}" for k in per) + " |" for i, j in enumerate(M.JOINTS)]
+            print("\n".join(lines[-(len(M.JOINTS) + len(means) + 7):]), flush=True)
+    return lines
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=10)
@@ -81,7 +114,12 @@ def main():
     ap.add_argument("--motions", nargs="+", default=["walking", "sit-to-stand"])
     ap.add_argument("--mag", type=float, nargs="+", default=[0.0, 3.0])
     ap.add_argument("--axes-only", action="store_true")
+    ap.add_argument("--sixd", action="store_true", help="only the whole-body 6D vs 9D comparison")
     a = ap.parse_args()
+    if a.sixd:
+        warnings.simplefilter("ignore", UserWarning)
+        sixd(a.seeds, a.motions)
+        return
     out = axes()
     print("\n".join(out), flush=True)
     if a.axes_only:

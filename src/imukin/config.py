@@ -265,7 +265,9 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
             "static_window_s": cal.get("static_window_s"), "heading": cal.get("heading", "horizontal"),
             "refine": cal.get("refine_heading", True), "rate_hz": rate,
             "per_sensor_heading": cal.get("per_sensor_heading", six_d), "refine_mountings_mode": cal.get("refine"),
-            "refine_window_s": cal.get("refine_window_s")}
+            "refine_window_s": cal.get("refine_window_s"),
+            # 6D fused here from a raw recording: its accelerometers give the headings across 3-DOF joints
+            "raw_path": str(raw) if (six_d and fu is not None and cal.get("per_sensor_heading", six_d)) else None}
 
     def do_calibrate():
         c = native_calibrate(model, orient, calibrated, overwrite=True, **cset)

@@ -491,19 +491,40 @@ REFINE_MODES = ("movement", "none")
 DEFAULT_REFINE = "movement"
 
 
+def _attach_raw(table, raw, sensors, orientations_path, raw_path):
+    """Copy the gyroscope and accelerometer columns of ``raw`` into the orientation ``table`` (same rows)."""
+    if raw.time_s.shape != table.time_s.shape or np.abs(raw.time_s - table.time_s).max() > 0.5 / table.rate_hz:
+        raise InputError(f"the raw recording has {raw.time_s.size} rows ({raw.time_s[0]:.3f}-{raw.time_s[-1]:.3f} s), "
+                         f"the orientations {table.time_s.size} ({table.time_s[0]:.3f}-{table.time_s[-1]:.3f} s): "
+                         "they are not the same samples", path=raw_path,
+                         hint=f"give the recording {Path(orientations_path).name} was fused from")
+    for s in sensors:
+        r = raw.sensors.get(s)
+        if r is None or r.acc_m_s2 is None or r.gyr_rad_s is None:
+            warnings.warn(f"{s} has no gyroscope and accelerometer columns in {Path(raw_path).name}: its heading comes "
+                          "from the orientations only", stacklevel=3)
+            continue
+        table.sensors[s].acc_m_s2, table.sensors[s].gyr_rad_s = r.acc_m_s2, r.gyr_rad_s
+
+
 def native_calibrate(model_path, orientations_path, output, *, base_imu=None, base_heading="z",
                      sensor_to_opensim_deg=(0.0, 0.0, 0.0), static_window_s=None, heading="horizontal",
                      refine=True, movement_s=None, overwrite=False, rate_hz=None,
                      per_sensor_heading=False, refine_mountings_mode=None,
-                     refine_window_s=None) -> CalibrateRunResult:
+                     refine_window_s=None, raw_path=None) -> CalibrateRunResult:
     """``imukin calibrate``: static-pose calibration with horizontal heading, refined on the movement.
 
     per_sensor_heading: for 6D (magnetometer-free) data, first find every sensor's own heading offset from the
     movement (:func:`imukin.calibration.refine_sensor_headings`). refine_mountings_mode: "movement" (refine every
     sensor's mounting on the movement, :func:`imukin.calibration.refine_mountings`) or "none"; None:
     :data:`DEFAULT_REFINE`. refine_window_s: (t0, t1) [s] of the movement it uses (default: after the static
-    window)."""
+    window). raw_path: the raw recording (gyroscopes, accelerometers) the orientations were fused from; with
+    per_sensor_heading, headings across 3-DOF joints come from the joint-centre accelerations
+    (docs/calibration.md)."""
     mode = DEFAULT_REFINE if refine_mountings_mode is None else refine_mountings_mode
+    if raw_path is not None and not per_sensor_heading:
+        raise ConfigError("a raw recording was given but per-sensor headings are off",
+                          hint="add --per-sensor-heading, or drop --raw")
     if mode not in REFINE_MODES:
         raise ConfigError(f"refine mode {mode!r} is not one of {', '.join(REFINE_MODES)}")
     if refine_window_s is not None and mode != "movement":
@@ -524,6 +545,8 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
                                    static_window_s=tuple(static_window_s) if static_window_s else None)
     ref = None
     pre = []
+    if raw_path is not None:
+        _attach_raw(table, read_orientations(raw_path, rate_hz), sensors, orientations_path, raw_path)
     if per_sensor_heading:
         import dataclasses
         ps = refine_sensor_headings(model, table, settings, sensors, movement_s=movement_s)

@@ -10,7 +10,7 @@ movement frames over the heading angle, with a coarse grid then Brent's method.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -18,7 +18,7 @@ from imukin.calibration.placer import Calibration, CalibrationSettings, apply_ca
 from imukin.errors import InputError
 from imukin.io.table import ImuTable
 from imukin.model import Model
-from imukin.rotation import quat_to_matrix
+from imukin.rotation import quat_to_matrix, space_fixed_xyz
 from imukin.ik.solver import IKSettings, OrientationIK
 
 __all__ = ["HeadingRefinement", "refine_heading", "SensorHeadingRefinement", "refine_sensor_headings"]
@@ -102,48 +102,182 @@ class SensorHeadingRefinement:
     residual_after_deg: float
     n_frames: int
     evaluations: int
+    notes: list = field(default_factory=list)
+    unobserved: list = field(default_factory=list)   # sensors whose heading could not be determined
 
     def report_lines(self) -> list[str]:
         return [f"per-sensor headings refined over {self.n_frames} movement frames ({self.evaluations} IK runs); "
                 f"IK residual RMS {self.residual_before_deg:.3f} -> {self.residual_after_deg:.3f} deg"] + \
-               [f"  {s}: {np.degrees(v):+.2f} deg" for s, v in self.sensor_heading_rad.items()]
+               [f"  {s}: {np.degrees(v):+.2f} deg" for s, v in self.sensor_heading_rad.items()] + \
+               [f"  {n}" for n in self.notes]
+
+
+def _sensor_tree(model: Model, sensors: list[str]) -> dict:
+    """{sensor: (parent sensor or None, number of rotational coordinates between them, joint names)}: each
+    sensor's nearest instrumented ancestor body (a second sensor on the same body joins the first with 0)."""
+    from imukin.model.elements import OP_ROT
+    dep = {cp.dependent: cp.independent for cp in model.couplers}
+    body_of = {s: s[:-4] for s in sensors}   # calibrate's rule: <body>_imu
+    body_sensor: dict = {}
+    for s in sensors:
+        body_sensor.setdefault(body_of[s], s)
+    out = {}
+    for s in sensors:
+        body = body_of[s]
+        if body_sensor[body] != s:
+            out[s] = (body_sensor[body], 0, [])
+            continue
+        i = model.frame_index(f"/bodyset/{body}")
+        coords: list[int] = []
+        parent = None
+        while i >= 0:
+            node = model.nodes[i]
+            if node.kind == "body" and node.body != body and node.body in body_sensor:
+                parent = body_sensor[node.body]
+                break
+            for op in node.ops:
+                if op.kind == OP_ROT and op.coord is not None and op.coord >= 0:
+                    c = int(op.coord)
+                    while c in dep:
+                        c = int(dep[c])
+                    if c not in coords:
+                        coords.append(c)
+            i = node.parent
+        out[s] = (parent, len(coords), sorted({model.coordinates[c].joint for c in coords}))
+    return out
+
+
+def _ground_orientations(table, settings, sensors, idx):
+    R_so = space_fixed_xyz(settings.sensor_to_opensim_rad)
+    q = table.orientations(sensors)[idx]
+    return {s: R_so @ quat_to_matrix(q[:, k]) for k, s in enumerate(sensors)}
 
 
 def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationSettings,
                            sensors: list[str] | None = None, movement_s: tuple[float, float] | None = None,
-                           max_frames: int = 200, weights=None) -> SensorHeadingRefinement:
-    """6D data: every sensor's earth frame has its own heading, which no static pose reveals. Joints with
-    fewer than 3 DOF make the relative headings observable in movement: find one heading offset per sensor
-    (the base IMU's, or else the first sensor's, stays 0; the common heading is the base-IMU correction)
-    that minimises the mean IK cost over the movement frames (Powell's method)."""
+                           max_frames: int = 200, weights=None, use_raw: bool = True) -> SensorHeadingRefinement:
+    """6D data: every sensor's earth frame has its own heading, which no static pose reveals. Find one heading
+    offset per sensor (the base IMU's, or else the first sensor's, stays 0; the common heading is the base-IMU
+    correction):
+
+    - where the table has gyroscopes and accelerometers, each sensor's heading relative to its parent sensor's
+      from the acceleration of the joint centre between them (:func:`joint_centre_heading`, any joint,
+      3-DOF hips and lumbar included);
+    - without raw signals (``use_raw`` False, or an orientations-only table), sensors joined to their parent by
+      fewer than 3 DOF (knees, ankles) get the offsets minimising the mean IK cost over the movement (a coarse
+      grid, then Powell's method);
+    - a sensor joined to its parent only by 3-DOF joints with no raw signals: its heading is not observable
+      (any relative rotation is a joint angle): a warning names it and the joint, its offset stays 0."""
     import dataclasses
+    import warnings
     from scipy.optimize import minimize
+    from imukin.calibration.joint_heading import joint_centre_heading
     sensors = sensors or table.names
     idx = _movement_frames(table, settings, movement_s, max_frames)
     fixed = settings.base_imu if settings.base_imu in sensors else sensors[0]
-    free = [s for s in sensors if s != fixed]
+    tree = _sensor_tree(model, sensors)
+    notes: list[str] = []
+    # every sensor's heading from the joint-centre accelerations, outwards from the fixed sensor
+    t = table.time_s
+    start = t[idx[0]]
+    full = np.flatnonzero((t >= start) & (t <= t[idx[-1]]))
+    raw = {s for s in sensors if use_raw and table.sensors[s].acc_m_s2 is not None
+           and table.sensors[s].gyr_rad_s is not None}
+    G = _ground_orientations(table, settings, sensors, full) if raw else {}
+    acc_heading: dict = {fixed: 0.0}
+    # the tree rooted at the fixed sensor (edges are undirected for the headings)
+    adj: dict = {s: [] for s in sensors}
+    for s, (p, n, js) in tree.items():
+        if p is not None:
+            adj[s].append((p, n, js))
+            adj[p].append((s, n, js))
+    order, seen, edge_n = [fixed], {fixed}, {}
+    unobserved = []
+    k = 0
+    while k < len(order):
+        a = order[k]
+        k += 1
+        for b, n, js in adj[a]:
+            if b in seen:
+                continue
+            seen.add(b)
+            order.append(b)
+            edge_n[b] = n
+
+            jn = "+".join(js) or "(same body)"
+            th = None
+            if a in raw and b in raw and acc_heading.get(a) is not None:
+                try:
+                    jh = joint_centre_heading(G[a], table.sensors[a].gyr_rad_s[full], table.sensors[a].acc_m_s2[full],
+                                              G[b], table.sensors[b].gyr_rad_s[full], table.sensors[b].acc_m_s2[full],
+                                              table.rate_hz, joint=jn)
+                    th = jh.theta_rad
+                    notes.append(f"{b}: heading {np.degrees(th):+.2f} deg relative to {a} from the accelerations of "
+                                 f"joint {jn} (residual {jh.residual_m_s2:.2f} m/s^2)")
+                except InputError as e:
+                    msg = f"{b}: {e.message}"
+                    if n >= 3:
+                        msg += f"; its heading is taken as {a}'s"
+                        warnings.warn(msg, stacklevel=2)
+                        unobserved.append(b)
+                        acc_heading[b] = acc_heading.get(a) or 0.0
+                    notes.append(msg)
+            if b in acc_heading:
+                pass
+            elif th is not None:
+                acc_heading[b] = acc_heading[a] + th
+            elif a in acc_heading and n < 3:
+                acc_heading[b] = None   # observed through the joint's constraint: found on the movement below
+            else:
+                acc_heading[b] = acc_heading.get(a) or 0.0
+                if n >= 3:
+                    msg = (f"heading of {b} relative to {a} is not observable: joined only by 3-DOF joint {jn}, any "
+                           "relative rotation is a joint angle; give its gyroscope and accelerometer data (fuse raw "
+                           "signals) or use a magnetometer. Its heading is taken as " + a + "'s")
+                    warnings.warn(msg, stacklevel=2)
+                    notes.append(msg)
+                    unobserved.append(b)
+    for s in sensors:   # sensors not connected to the fixed one (another tree): left at 0
+        acc_heading.setdefault(s, 0.0)
+    # joined by fewer than 3 DOF: refined on the movement (the joint's constraint observes the heading)
+    # (accelerometer estimates are kept as they are: on simulated VQF-fused walking the IK-cost optimum moved the
+    # shank and foot headings 10-15 deg away from them and the joint angles got worse)
+    free = [s for s in order if s != fixed and acc_heading.get(s, 0.0) is None]
+    base_x = {s: (v or 0.0) for s, v in acc_heading.items() if s != fixed}
     evals = [0]
 
     def run(x):
         evals[0] += 1
-        st = dataclasses.replace(settings, sensor_heading_rad=dict(zip(free, x)))
+        h = dict(base_x)
+        h.update(zip(free, x))
+        st = dataclasses.replace(settings, sensor_heading_rad=h)
         return _residual(model, table, st, sensors, idx, None, weights)
 
     def f(x):
         return run(x)[0]
 
-    x0 = np.zeros(len(free))
-    # coarse search per sensor first: headings of 6D filters can be anywhere in (-pi, pi]
-    for k in range(len(free)):
+    x0 = np.array([base_x[s] for s in free])
+    # no accelerometer estimate: coarse search per sensor first (headings of 6D filters can be anywhere)
+    for j, s in enumerate(free):
         grid = np.radians(np.arange(-180, 180, 30.0))
         vals = []
         for g in grid:
             x = x0.copy()
-            x[k] = g
+            x[j] = g
             vals.append(f(x))
-        x0[k] = grid[int(np.argmin(vals))]
-    r = minimize(f, x0, method="Powell", options={"xtol": 1e-4, "ftol": 1e-12, "maxfev": 4000})
-    x = (np.asarray(r.x) + np.pi) % (2 * np.pi) - np.pi
-    _, before, _ = run(np.zeros(len(free)))
-    _, after, cal = run(x)
-    return SensorHeadingRefinement(cal, dict(zip(free, x.tolist())), before, after, int(idx.size), evals[0])
+        x0[j] = grid[int(np.argmin(vals))]
+    if free:
+        r = minimize(f, x0, method="Powell", options={"xtol": 1e-4, "ftol": 1e-12, "maxfev": 4000})
+        x = np.asarray(r.x)
+    else:
+        x = x0
+    out = dict(base_x)
+    out.update(zip(free, x.tolist()))
+    # (Refining a hip's accelerometer heading on the movement as well, one common rotation per leg through the
+    # knee, was tried: on simulated VQF-fused walking the IK-cost optimum sat 1-10 deg away and the angles got
+    # worse; the accelerometer headings are kept as they are.)
+    out = {s: float((v + np.pi) % (2 * np.pi) - np.pi) for s, v in out.items()}
+    _, before, _ = _residual(model, table, settings, sensors, idx, None, weights)
+    _, after, cal = _residual(model, table, dataclasses.replace(settings, sensor_heading_rad=out), sensors, idx,
+                              None, weights)
+    return SensorHeadingRefinement(cal, out, before, after, int(idx.size), evals[0], notes, unobserved)

@@ -180,7 +180,7 @@ def cmd_calibrate(a):
                            static_window_s=a.static_window, heading="opensense" if a.opensense_heading else "horizontal",
                            refine=not a.no_refine_heading, overwrite=a.overwrite, rate_hz=a.rate,
                            per_sensor_heading=a.per_sensor_heading, refine_mountings_mode=a.refine,
-                           refine_window_s=a.refine_window)
+                           refine_window_s=a.refine_window, raw_path=a.raw)
     lines = list(out.lines)
     if out.refinement is not None:
         lines += out.refinement.report_lines()
@@ -396,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="OpenSense's 3-D heading angle (default: the horizontal projection)")
     c.add_argument("--per-sensor-heading", action="store_true",
                    help="6D data: find each sensor's own heading offset from the movement (docs/fusion.md)")
+    c.add_argument("--raw", metavar="FILE",
+                   help="with --per-sensor-heading: the raw recording the orientations were fused from (gyroscopes "
+                        "and accelerometers, same rows): headings across 3-DOF joints from the joint-centre "
+                        "accelerations (docs/calibration.md)")
     c.add_argument("--refine", choices=["movement", "none"],
                    help="after the static pose, refine every sensor's mounting on the movement (what the joints "
                         "with fewer than 3 DOF reveal; docs/calibration.md) or not (default: movement)")
