@@ -163,11 +163,12 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
     - where the table has gyroscopes and accelerometers, each sensor's heading relative to its parent sensor's
       from the acceleration of the joint centre between them (:func:`joint_centre_heading`, any joint,
       3-DOF hips and lumbar included);
-    - without raw signals (``use_raw`` False, or an orientations-only table), sensors joined to their parent by
-      fewer than 3 DOF (knees, ankles) get the offsets minimising the mean IK cost over the movement (a coarse
-      grid, then Powell's method);
-    - a sensor joined to its parent only by 3-DOF joints with no raw signals: its heading is not observable
-      (any relative rotation is a joint angle): a warning names it and the joint, its offset stays 0."""
+    - without an accelerometer estimate (``use_raw`` False, no raw signals, or a joint centre that did not move),
+      the offsets minimising the mean IK cost over the movement (a coarse grid, then Powell's method), for the
+      sensors with a joint of fewer than 3 DOF at or below them that moved over 15 deg (the static pose ties a
+      heading to the mounting, and a knee cannot follow a turned thigh-shank pair);
+    - the others (a torso above a 3-DOF lumbar joint without raw signals; no movement): not observable, named in a
+      warning with the joint, and given their parent's heading (``unobserved``)."""
     import dataclasses
     import warnings
     from scipy.optimize import minimize
@@ -183,7 +184,7 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
     full = np.flatnonzero((t >= start) & (t <= t[idx[-1]]))
     raw = {s for s in sensors if use_raw and table.sensors[s].acc_m_s2 is not None
            and table.sensors[s].gyr_rad_s is not None}
-    G = _ground_orientations(table, settings, sensors, full) if raw else {}
+    G = _ground_orientations(table, settings, sensors, full)
     acc_heading: dict = {fixed: 0.0}
     # the tree rooted at the fixed sensor (edges are undirected for the headings)
     adj: dict = {s: [] for s in sensors}
@@ -191,8 +192,7 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
         if p is not None:
             adj[s].append((p, n, js))
             adj[p].append((s, n, js))
-    order, seen, edge_n = [fixed], {fixed}, {}
-    unobserved = []
+    order, seen, edge_n, parent_of, joint_of, why = [fixed], {fixed}, {}, {}, {}, {}
     k = 0
     while k < len(order):
         a = order[k]
@@ -202,55 +202,74 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
                 continue
             seen.add(b)
             order.append(b)
-            edge_n[b] = n
-
-            jn = "+".join(js) or "(same body)"
-            th = None
+            edge_n[b], parent_of[b], joint_of[b] = n, a, "+".join(js) or "(same body)"
+            acc_heading[b] = None
             if a in raw and b in raw and acc_heading.get(a) is not None:
                 try:
                     jh = joint_centre_heading(G[a], table.sensors[a].gyr_rad_s[full], table.sensors[a].acc_m_s2[full],
                                               G[b], table.sensors[b].gyr_rad_s[full], table.sensors[b].acc_m_s2[full],
-                                              table.rate_hz, joint=jn)
-                    th = jh.theta_rad
-                    notes.append(f"{b}: heading {np.degrees(th):+.2f} deg relative to {a} from the accelerations of "
-                                 f"joint {jn} (residual {jh.residual_m_s2:.2f} m/s^2)")
+                                              table.rate_hz, joint=joint_of[b])
+                    acc_heading[b] = acc_heading[a] + jh.theta_rad
+                    notes.append(f"{b}: heading {np.degrees(jh.theta_rad):+.2f} deg relative to {a} from the "
+                                 f"accelerations of joint {joint_of[b]} (residual {jh.residual_m_s2:.2f} m/s^2)")
                 except InputError as e:
-                    msg = f"{b}: {e.message}"
-                    if n >= 3:
-                        msg += f"; its heading is taken as {a}'s"
-                        warnings.warn(msg, stacklevel=2)
-                        unobserved.append(b)
-                        acc_heading[b] = acc_heading.get(a) or 0.0
-                    notes.append(msg)
-            if b in acc_heading:
-                pass
-            elif th is not None:
-                acc_heading[b] = acc_heading[a] + th
-            elif a in acc_heading and n < 3:
-                acc_heading[b] = None   # observed through the joint's constraint: found on the movement below
-            else:
-                acc_heading[b] = acc_heading.get(a) or 0.0
-                if n >= 3:
-                    msg = (f"heading of {b} relative to {a} is not observable: joined only by 3-DOF joint {jn}, any "
-                           "relative rotation is a joint angle; give its gyroscope and accelerometer data (fuse raw "
-                           "signals) or use a magnetometer. Its heading is taken as " + a + "'s")
-                    warnings.warn(msg, stacklevel=2)
-                    notes.append(msg)
-                    unobserved.append(b)
+                    why[b] = e.message
     for s in sensors:   # sensors not connected to the fixed one (another tree): left at 0
         acc_heading.setdefault(s, 0.0)
-    # joined by fewer than 3 DOF: refined on the movement (the joint's constraint observes the heading)
-    # (accelerometer estimates are kept as they are: on simulated VQF-fused walking the IK-cost optimum moved the
-    # shank and foot headings 10-15 deg away from them and the joint angles got worse)
-    free = [s for s in order if s != fixed and acc_heading.get(s, 0.0) is None]
+    # Without an accelerometer estimate a heading is found on the movement (IK cost) when a joint with fewer than
+    # 3 DOF at or below the sensor moved: the static pose ties a heading to the mounting, and a knee cannot follow a
+    # turned thigh-shank pair. Otherwise (a torso above a 3-DOF lumbar joint, or no movement) it is not
+    # observable: named, and tied to its parent's heading.
+    def moved(b):
+        Rr = np.einsum("nji,njk->nik", G[parent_of[b]], G[b])
+        Rr = np.einsum("ji,njk->nik", Rr[0], Rr)
+        ang = np.degrees(np.arccos(np.clip((np.trace(Rr, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+        return np.nanpercentile(ang, 98) >= 15.0
+    desc = {s: [] for s in sensors}
+    for c in order[1:]:
+        p_ = parent_of[c]
+        while p_ is not None:
+            desc[p_].append(c)
+            p_ = parent_of.get(p_)
+    tied, unobserved = {}, []
+    for b in order[1:]:
+        if acc_heading[b] is not None:
+            continue
+        seen_by = [c for c in [b] + desc[b] if edge_n[c] < 3 and acc_heading[c] is None and moved(c)]
+        if seen_by:
+            continue
+        a = parent_of[b]
+        if b in why:
+            msg = f"{b}: {why[b]}; its heading is taken as {a}'s"
+        elif edge_n[b] >= 3 and not any(edge_n[c] < 3 for c in desc[b]):
+            msg = (f"heading of {b} relative to {a} is not observable: joined only by 3-DOF joint {joint_of[b]}, "
+                   "any relative rotation is a joint angle; give its gyroscope and accelerometer data (fuse raw "
+                   f"signals) or use a magnetometer. Its heading is taken as {a}'s")
+        else:
+            msg = (f"heading of {b} relative to {a} is not observable: no joint with fewer than 3 DOF at or below "
+                   f"joint {joint_of[b]} moved over 15 deg; walk, or flex the knees and ankles. Its heading is taken "
+                   f"as {a}'s")
+        warnings.warn(msg, stacklevel=2)
+        notes.append(msg)
+        unobserved.append(b)
+        tied[b] = a
+    # (accelerometer estimates are kept as they are: refining them on the IK cost as well moved the shank and foot
+    # headings 10-15 deg away on simulated VQF-fused walking, and the joint angles got worse)
+    free = [s for s in order if s != fixed and acc_heading[s] is None and s not in tied]
     base_x = {s: (v or 0.0) for s, v in acc_heading.items() if s != fixed}
+
+    def full_h(x):
+        h = dict(base_x)
+        h.update(zip(free, x))
+        for b in order:
+            if b in tied:
+                h[b] = h.get(tied[b], 0.0)
+        return h
     evals = [0]
 
     def run(x):
         evals[0] += 1
-        h = dict(base_x)
-        h.update(zip(free, x))
-        st = dataclasses.replace(settings, sensor_heading_rad=h)
+        st = dataclasses.replace(settings, sensor_heading_rad=full_h(x))
         return _residual(model, table, st, sensors, idx, None, weights)
 
     def f(x):
@@ -271,11 +290,7 @@ def refine_sensor_headings(model: Model, table: ImuTable, settings: CalibrationS
         x = np.asarray(r.x)
     else:
         x = x0
-    out = dict(base_x)
-    out.update(zip(free, x.tolist()))
-    # (Refining a hip's accelerometer heading on the movement as well, one common rotation per leg through the
-    # knee, was tried: on simulated VQF-fused walking the IK-cost optimum sat 1-10 deg away and the angles got
-    # worse; the accelerometer headings are kept as they are.)
+    out = full_h(np.asarray(x, float))
     out = {s: float((v + np.pi) % (2 * np.pi) - np.pi) for s, v in out.items()}
     _, before, _ = _residual(model, table, settings, sensors, idx, None, weights)
     _, after, cal = _residual(model, table, dataclasses.replace(settings, sensor_heading_rad=out), sensors, idx,
