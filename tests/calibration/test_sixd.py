@@ -117,11 +117,13 @@ def test_native_calibrate_raw_recording(world, tmp_path, capsys):
     write_sto(tab, tmp_path / "six.sto", overwrite=True)
     write_csv(sim.measured, tmp_path / "raw.csv", overwrite=True)
     M.models(tmp_path)
-    common = ["calibrate", str(tmp_path / "model.osim"), str(tmp_path / "six.sto"), "--base-imu", "pelvis_imu",
+    common = ["calibrate", "--model", str(tmp_path / "model.osim"), "--orientations", str(tmp_path / "six.sto"),
+              "--base-imu", "pelvis_imu",
               "--base-heading", "x", "--sensor-to-opensim", "-90", "0", "0", "--static-window", "0", "1.5",
               "--per-sensor-heading", "--refine", "none"]
     assert main(common + ["-o", str(tmp_path / "cal.osim"), "--raw", str(tmp_path / "raw.csv")]) == 0
-    assert main(["ik", str(tmp_path / "cal.osim"), str(tmp_path / "six.sto"), "-o", str(tmp_path / "ik.mot")]) == 0
+    assert main(["ik", "--model", str(tmp_path / "cal.osim"), "--orientations", str(tmp_path / "six.sto"), "-o",
+                 str(tmp_path / "ik.mot")]) == 0
     mot = read_mot(tmp_path / "ik.mot")
     sel = motion.time_s >= M.STATIC_S + 0.5
     lumbar = [np.sqrt(np.mean((mot.column(j)[sel] - motion.column(j)[sel]) ** 2))
