@@ -138,3 +138,43 @@ def test_native_calibrate_raw_recording(world, tmp_path, capsys):
     assert main([c for c in common if c != "--per-sensor-heading"]
                 + ["-o", str(tmp_path / "cal4.osim"), "--raw", str(tmp_path / "raw.csv")]) == 2
     assert "per-sensor headings are off" in capsys.readouterr().err
+
+
+def test_run_6d_fusion_uses_the_raw_trial(world, tmp_path):
+    """``imukin run`` fusing a raw trial without the magnetometer passes the raw signals to the calibration:
+    the lumbar angles (torso heading across the 3-DOF lumbar joint) come out right."""
+    from imukin.config import run_config
+    from imukin.io import read_mot
+    from imukin.io.csv import write_csv
+    truth, model, motion = world
+    sim = S.raw_trial(truth, motion, seed=2)
+    write_csv(sim.measured, tmp_path / "walk.csv", overwrite=True)
+    M.models(tmp_path)
+    (tmp_path / "run.toml").write_text(f"""
+[trial]
+model = "model.osim"
+orientations = "walk.csv"
+rate_hz = {sim.measured.rate_hz}
+
+[fusion]
+method = "vqf"
+use_mag = false
+
+[calibration]
+base_imu = "pelvis_imu"
+base_heading = "x"
+sensor_to_opensim_deg = [-90.0, 0.0, 0.0]
+static_window_s = [0.0, 1.5]
+refine = "none"
+
+[output]
+dir = "out"
+""")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        run_config(tmp_path / "run.toml")
+    mot = read_mot(next((tmp_path / "out").glob("ik_*.mot")))
+    sel = motion.time_s >= M.STATIC_S + 0.5
+    lumbar = [np.sqrt(np.mean((mot.column(j)[sel] - motion.column(j)[sel]) ** 2))
+              for j in ("lumbar_extension", "lumbar_bending", "lumbar_rotation")]
+    assert max(lumbar) < 1.0, lumbar
