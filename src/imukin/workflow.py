@@ -974,19 +974,28 @@ def _write_marker_ik(res, mot, err, loc, overwrite, header):
             write_mot(res.locations_table(), loc, overwrite=overwrite)
 
 
-def run_marker_ik_setup(setup_path, model=None, results_dir=None, overwrite=False, *, progress=None
-                        ) -> MarkerIKRunResult:
+#: marker IK solvers: "exact" (the minimum of OpenSim's cost) or "opensim" (OpenSim's own solve, where it stops)
+MARKER_IK_SOLVERS = ("exact", "opensim")
+
+
+def run_marker_ik_setup(setup_path, model=None, results_dir=None, overwrite=False, *, progress=None,
+                        solver: str = "exact") -> MarkerIKRunResult:
     """``imukin opensim ik``: OpenSim's InverseKinematicsTool from its setup file.
 
     Writes ``output_motion_file`` (relative to the setup file, as OpenSim; into ``results_dir`` when given),
     ``<name>_ik_marker_errors.sto`` (report_errors) and ``<name>_ik_model_marker_locations.sto``
     (report_marker_locations) into the results directory. ``model``: a .osim path (or a loaded Model) in
-    place of <model_file>. Solves OpenSim's cost to its minimum (:class:`imukin.ik.markers.MarkerIK`).
-    ``setup_path`` may be a :class:`imukin.io.marker_setup.MarkerIKSetup` already read (e.g. with its marker
+    place of <model_file>. ``solver``: "exact" (default) solves OpenSim's cost to its minimum on every frame
+    (:class:`imukin.ik.markers.MarkerIK`, fast); "opensim" reproduces OpenSim's own per-frame solve at the
+    setup's ``accuracy`` (:class:`imukin.ik.marker_assembler.OpenSimMarkerIK`), so the answers are
+    OpenSim's, including where it stops short of the minimum; either way the summary says how far the two
+    differ. ``setup_path`` may be a :class:`imukin.io.marker_setup.MarkerIKSetup` already read (e.g. with its marker
     file replaced)."""
     from imukin.ik.markers import MarkerIKSettings
     from imukin.io.marker_setup import MarkerIKSetup, read_marker_ik_setup
     from imukin.model import Model
+    if solver not in MARKER_IK_SOLVERS:
+        raise ConfigError(f"solver must be one of {', '.join(MARKER_IK_SOLVERS)}, not {solver!r}")
     st = setup_path if isinstance(setup_path, MarkerIKSetup) else read_marker_ik_setup(setup_path)
     if st.marker_file is None:
         raise ConfigError("<marker_file> is empty", path=st.path)
@@ -1015,11 +1024,45 @@ def run_marker_ik_setup(setup_path, model=None, results_dir=None, overwrite=Fals
     settings = MarkerIKSettings(constraint_weight=st.constraint_weight, accuracy=st.accuracy)
     ik = _marker_ik_from_tasks(m, st.marker_tasks, st.coordinate_tasks, settings, data_names=table.names,
                                setup_path=st.path, coordinate_file=st.coordinate_file)
-    res, fps = _solve_markers(ik, table, frames, progress, st.marker_file)
+    exact, fps_exact = _solve_markers(ik, table, frames, progress, st.marker_file)
+    if solver == "opensim":
+        from imukin.ik.marker_assembler import OpenSimMarkerIK
+        replica = OpenSimMarkerIK(ik.model, ik.marker_weights, ik.tasks, ik.settings)
+        res, fps = _solve_markers(replica, table, frames, progress, st.marker_file)
+        how = [f"OpenSim solver: {replica.solver_name} at accuracy {st.accuracy:g}, as OpenSim's "
+               "InverseKinematicsTool"] + _marker_early_stop_lines(res, exact, fps_exact)
+    else:
+        res, fps = exact, fps_exact
+        how = _marker_exact_lines(st.accuracy)
     _phase(progress, "writing the results")
-    _write_marker_ik(res, mot, err, loc, overwrite, {"imukin_mode": "opensim-ik"})
-    lines = _marker_summary(res, fps) + notes + lines
+    _write_marker_ik(res, mot, err, loc, overwrite, {"imukin_mode": "opensim-ik", "imukin_solver": solver})
+    lines = _marker_summary(res, fps) + how + notes + lines
     return MarkerIKRunResult(res, mot, err, loc, fps, lines)
+
+
+def _marker_exact_lines(accuracy: float) -> list[str]:
+    """How the default exact answer relates to OpenSim's (figures measured on gait2354 walk1, not re-run)."""
+    return [f"exact minimum of OpenSim's cost on every frame. OpenSim's own solver stops at its accuracy "
+            f"({accuracy:g} here; documented on gait2354 walk1 at 1e-5, not measured on this data: marker error max "
+            "up to 0.135 mm and angles up to 0.12 deg from the minimum; docs/markers.md); --solver opensim reproduces "
+            "its answers on this data and reports the difference frame by frame"]
+
+
+def _marker_early_stop_lines(res, exact, fps_exact: float, tol: float = 1e-12) -> list[str]:
+    """What OpenSim's early stops cost: frames whose cost is above the exact minimum, and by how much."""
+    gap = res.cost - exact.cost
+    late = np.flatnonzero(gap > tol)
+    if late.size == 0:
+        return [f"OpenSim's solver reached the minimum on every frame (within {tol:g} of the exact cost)"]
+    free = [res.coordinate_names.index(c) for c in res.free if c not in res.unobserved]
+    d = np.abs(res.q[late][:, free] - exact.q[late][:, free])
+    d[:, res.rotational[free]] = np.degrees(d[:, res.rotational[free]])
+    k = int(np.nanargmax(np.nanmax(d, axis=0)))
+    dm = np.nanmax(np.abs(res.max_m - exact.max_m))
+    return [f"OpenSim's solver stopped short of the minimum on {late.size} of {gap.size} frames "
+            f"(cost up to {np.nanmax(gap):.2g} above it; {res.coordinate_names[free[k]]} up to "
+            f"{np.nanmax(d[:, k]):.3f} {'deg' if res.rotational[free[k]] else 'm'} away; marker error max up to "
+            f"{1e3 * dm:.3f} mm apart); --solver exact gives the minimum at {fps_exact:,.0f} frames/s"]
 
 
 def native_marker_ik(model_path, markers_path, output, *, tasks=None, time_s=None, overwrite=False, progress=None,

@@ -56,6 +56,17 @@ def ours(tmp_path_factory):
     return d, res
 
 
+@pytest.fixture(scope="module")
+def ours_exact(tmp_path_factory):
+    """imukin's ScaleTool with MarkerPlacer's static pose at the exact minimum (--solver exact)."""
+    from imukin.calibration.scale import run_scale_setup
+    d = tmp_path_factory.mktemp("imukin_scale_exact")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_scale_setup(_write_setup(d), solver="exact")
+    return d, res
+
+
 def _scales(path: Path) -> dict[str, np.ndarray]:
     root = ET.parse(path).getroot()
     return {s.findtext("segment").strip(): np.array([float(v) for v in s.findtext("scales").split()])
@@ -213,12 +224,73 @@ def _static_frame(osim, setup_dir: Path):
     return s, model
 
 
-def test_placed_markers_match_opensim(ours, reference, opensim):
-    """After MarkerPlacer, every marker in its body within 0.1 mm of OpenSim's: OpenSim's own solver run to
-    convergence on the same static pose, and OpenSim's moveModelMarkersToPose done with OpenSim's calls."""
+def _placed_marker_gap(mine: Path, theirs: Path) -> float:
+    """Largest coordinate difference [m] of the same marker (in its body) between two placed models."""
+    a, b = _marker_locations(mine), _marker_locations(theirs)
+    assert a.keys() == b.keys()
+    return max(np.abs(a[k] - b[k]).max() for k in b)
+
+
+# measured on this machine (docs/markers.md): 9.1e-7 m with the OpenSim solver, 8.9e-3 m with the exact one
+PLACED_AS_SHIPPED_M = 2e-5
+
+
+def test_placed_markers_match_opensim_as_shipped(ours, ours_exact, reference):
+    """The default MarkerPlacer solve is OpenSim's own (Simbody's L-BFGS at MarkerPlacer's accuracy 1e-4, from
+    the default pose): the placed markers are OpenSim 4.6's as shipped, well within the acceptance 0.1 mm, where
+    the exact minimum is millimetres away from them (OpenSim stops short of it)."""
+    d, res = ours
+    gap = _placed_marker_gap(d / "subject01_simbody.osim", reference / "subject01_simbody.osim")
+    gap_exact = _placed_marker_gap(ours_exact[0] / "subject01_simbody.osim", reference / "subject01_simbody.osim")
+    print(f"placed markers vs OpenSim as shipped: opensim solver {gap:.2e} m, exact solver {gap_exact:.2e} m")
+    assert gap < PLACED_AS_SHIPPED_M, gap
+    assert gap_exact > 1e-3, gap_exact          # the case is not trivial: the minimum is elsewhere (8.9 mm)
+    qa, qb = _mot_values(d / "subject01_static_output.mot"), _mot_values(reference / "subject01_static_output.mot")
+    assert max(abs(qa[k] - qb[k]) for k in qb) < 1e-4     # the static pose (the .mot has 8 decimals)
+    assert "opensim (Simbody's L-BFGS, accuracy 0.0001" in res.placement.solver
+    assert res.to_dict()["placement"]["solver"] == res.placement.solver
+    assert any(line.startswith("static pose solver: opensim") for line in res.summary().splitlines())
+    assert ours_exact[1].placement.solver.startswith("exact")
+
+
+def test_placed_markers_match_opensim_with_other_tasks(tmp_path, opensim):
+    """Not tuned to one file: other coordinate tasks (lumbar_extension held at 0.2 rad with weight 5, mtp_angle_r
+    task off) and other marker weights, against OpenSim 4.6's ScaleTool on the same edited setup."""
+    from imukin.calibration.scale import run_scale_setup
+
+    def edit(t):
+        i = t.index('<IKCoordinateTask name="lumbar_extension">')
+        j, k = t.index("<value>", i), t.index("</value>", i)
+        t = t[:j] + "<value> 0.2 " + t[k:]
+        j, k = t.index("<weight>", i), t.index("</weight>", i)
+        t = t[:j] + "<weight> 5 " + t[k:]
+        i = t.index('<IKCoordinateTask name="mtp_angle_r">')
+        j, k = t.index("<apply>", i), t.index("</apply>", i)
+        t = t[:j] + "<apply> false " + t[k:]
+        i = t.index('<IKMarkerTask name="R.ASIS">')
+        j, k = t.index("<weight>", i), t.index("</weight>", i)
+        return t[:j] + "<weight> 3 " + t[k:]
+    ref, mine = tmp_path / "opensim", tmp_path / "imukin"
+    assert opensim.ScaleTool(str(_write_setup(ref, edit))).run()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = run_scale_setup(_write_setup(mine, edit))
+        exact = run_scale_setup(_write_setup(tmp_path / "exact", edit), solver="exact")
+    k = res.placement.coordinate_names.index("lumbar_extension")
+    assert abs(res.placement.q[k] - 0.2) < 0.1 and abs(res.placement.q[k]) > 0.05   # the task pulls it
+    gap = _placed_marker_gap(mine / "subject01_simbody.osim", ref / "subject01_simbody.osim")
+    gap_exact = _placed_marker_gap(tmp_path / "exact" / "subject01_simbody.osim", ref / "subject01_simbody.osim")
+    print(f"edited tasks: placed markers vs OpenSim {gap:.2e} m (exact solver {gap_exact:.2e} m)")
+    assert gap < PLACED_AS_SHIPPED_M, gap
+    assert exact.placement.solver.startswith("exact")
+
+
+def test_placed_markers_match_opensim(ours_exact, reference, opensim):
+    """With --solver exact, after MarkerPlacer, every marker in its body within 0.1 mm of OpenSim's own solver
+    run to convergence on the same static pose, and OpenSim's moveModelMarkersToPose done with OpenSim's calls."""
     from imukin.calibration.scale import average_markers
     from imukin.io.markers import read_trc
-    d, res = ours
+    d, res = ours_exact
     s, model = _static_frame(opensim, reference)
     q_os = {c.getName(): c.getValue(s) for c in model.getCoordinateSet()}
     dq = max(abs(q_os[n] - v) for n, v in zip(res.placement.coordinate_names, res.placement.q))

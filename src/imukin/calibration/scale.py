@@ -55,7 +55,7 @@ class MeasurementResult:
 @dataclass
 class PlacementResult:
     """MarkerPlacer: static pose q (n,) [rad, m] at ``time_s``, markers moved {name: distance [m]},
-    IK marker errors (RMS, max [m], worst marker)."""
+    IK marker errors (RMS, max [m], worst marker), the solver that gave the pose."""
     time_s: float
     q: np.ndarray
     coordinate_names: list[str]
@@ -63,6 +63,7 @@ class PlacementResult:
     rms_error_m: float
     max_error_m: float
     worst_marker: str
+    solver: str = ""
 
 
 @dataclass
@@ -88,7 +89,8 @@ class ScaleRunResult:
             "placement": None if p is None else {
                 "time_s": p.time_s, "markers_moved": len(p.moved_m),
                 "max_movement_m": max(p.moved_m.values(), default=0.0),
-                "ik_rms_error_m": p.rms_error_m, "ik_max_error_m": p.max_error_m, "worst_marker": p.worst_marker},
+                "ik_rms_error_m": p.rms_error_m, "ik_max_error_m": p.max_error_m, "worst_marker": p.worst_marker,
+                "solver": p.solver},
             "written": [str(w) for w in self.written],
             "warnings": list(self.warnings),
         }
@@ -109,6 +111,7 @@ class ScaleRunResult:
             lines.append(f"markers placed: {len(p.moved_m)} moved, max movement {mx[1] * 1000:.1f} mm ({mx[0]}); "
                          f"static-pose IK RMS {p.rms_error_m * 1000:.2f} mm, max {p.max_error_m * 1000:.2f} mm "
                          f"({p.worst_marker})")
+            lines.append(f"static pose solver: {p.solver}")
         if self.warnings:
             lines.append(f"{len(self.warnings)} warning{'s' if len(self.warnings) > 1 else ''} (above)")
         for w in self.written:
@@ -340,19 +343,35 @@ def model_with_markers_tree(root: ET.Element, markers: list[Marker]) -> ET.Eleme
 
 
 # ------------------------------------------------------------------------------------------ marker placer
+#: MarkerPlacer's solvers: "opensim" (OpenSim's own Assembler solve, where it stops) or "exact" (the minimum)
+PLACER_SOLVERS = ("opensim", "exact")
+
+#: the accuracy OpenSim's MarkerPlacer solves its static pose to (AssemblySolver's default; it sets none)
+PLACER_ACCURACY = 1e-4
+
+
 def _static_pose(model: Model, weights: dict[str, float], ctasks: dict[str, tuple[float, float]], time_s: float,
-                 target: np.ndarray, names: list[str]) -> np.ndarray:
-    """MarkerPlacer's static pose (n,) [rad, m]: :class:`imukin.ik.markers.MarkerIK` on OpenSim's cost (Simbody's
-    Markers goal plus QValue goals, locked and coupled coordinates strict), started from the default pose as
-    MarkerPlacer's ``assemble``; coordinates no marker moves stay at their defaults."""
+                 target: np.ndarray, names: list[str], solver: str = "opensim") -> tuple[np.ndarray, str]:
+    """MarkerPlacer's static pose (n,) [rad, m] and the solver's name. OpenSim's cost (Simbody's Markers goal
+    plus QValue goals, locked and coupled coordinates strict) from the default pose, as MarkerPlacer's
+    ``assemble``: solver "opensim" runs OpenSim's own solve at its accuracy 1e-4 and stops where it stops
+    (:class:`imukin.ik.marker_assembler.OpenSimMarkerIK`), "exact" goes to the minimum
+    (:class:`imukin.ik.markers.MarkerIK`); coordinates no marker moves stay at their defaults."""
     from imukin.ik.markers import CoordinateTask, MarkerIK, MarkerIKSettings
-    ik = MarkerIK(model, weights, [CoordinateTask(n, w, v) for n, (w, v) in ctasks.items()],
-                  MarkerIKSettings(tolerance=1e-12, max_iterations=200, undetermined="hold"))
-    return ik.solve(np.array([time_s]), target[None], names, q0=model.default_q).q[0]
+    tasks = [CoordinateTask(n, w, v) for n, (w, v) in ctasks.items()]
+    if solver == "opensim":
+        from imukin.ik.marker_assembler import OpenSimMarkerIK
+        ik = OpenSimMarkerIK(model, weights, tasks, MarkerIKSettings(accuracy=PLACER_ACCURACY, undetermined="hold"))
+        q = ik.solve(np.array([time_s]), target[None], names, q0=model.default_q, assemble_only=True).q[0]
+        return q, f"opensim ({ik.solver_name}, accuracy {PLACER_ACCURACY:g}, as OpenSim's MarkerPlacer)"
+    ik = MarkerIK(model, weights, tasks, MarkerIKSettings(tolerance=1e-12, max_iterations=200, undetermined="hold"))
+    return ik.solve(np.array([time_s]), target[None], names, q0=model.default_q).q[0], "exact (the minimum)"
 
 
-def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, PlacementResult]:
-    """MarkerPlacer on a (scaled) model: returns the model with moved markers and the placement."""
+def place_markers(model: Model, setup: ScaleSetup, table, warn, solver: str = "opensim"
+                  ) -> tuple[Model, PlacementResult]:
+    """MarkerPlacer on a (scaled) model: returns the model with moved markers and the placement.
+    ``solver``: "opensim" (OpenSim's own static-pose solve, its answer) or "exact" (the minimum of its cost)."""
     pl = setup.placer
     tr = _check_range(table, pl.time_range_s, "MarkerPlacer", setup.path)
     t = np.asarray(table.time_s, float)
@@ -418,7 +437,7 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
             ctasks[task.name] = (task.weight, v)
     if not any(pl_t.kind == "marker" and pl_t.apply for pl_t in pl.tasks):
         weights = {n: 1.0 for n in names if n in model.marker_names}
-    q = _static_pose(model, weights, ctasks, t0, ik_target, names)
+    q, solver_text = _static_pose(model, weights, ctasks, t0, ik_target, names, solver)
     # IK errors over the weighted markers
     used = [n for n in weights if np.isfinite(ik_target[names.index(n)]).all()]
     p = model.marker_positions(q[None, :], used)[0]
@@ -427,7 +446,7 @@ def place_markers(model: Model, setup: ScaleSetup, table, warn) -> tuple[Model, 
     placed, moved = relocate_markers(model, q, pose, names)
     return placed, PlacementResult(
         t0, q, model.coordinate_names, moved, float(np.sqrt(np.mean(err ** 2))) if len(err) else 0.0,
-        float(err.max()) if len(err) else 0.0, used[worst] if used else "")
+        float(err.max()) if len(err) else 0.0, used[worst] if used else "", solver_text)
 
 
 def _coordinate_from_file(model: Model, setup: ScaleSetup, task, t0: float) -> float:
@@ -514,12 +533,17 @@ def _marker_set_text(markers: list[Marker]) -> str:
 
 # ------------------------------------------------------------------------------------------------ the tool
 def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | None = None, overwrite: bool = False,
-                    *, write: bool = True, progress=None) -> ScaleRunResult:
+                    *, write: bool = True, progress=None, solver: str = "opensim") -> ScaleRunResult:
     """Run an OpenSim Scale setup file (see the module docstring). ``output`` replaces the final model file
     (the MarkerPlacer's ``output_model_file`` when it runs, else the ModelScaler's). Every output is checked
     before anything is written and all are written together, or none. ``setup_path`` may be a
     :class:`ScaleSetup` already read (e.g. with its marker files or outputs replaced). ``progress``: a
-    reporter with a ``phase(text)`` method (the CLI's), told each step (load, scale, place markers, write)."""
+    reporter with a ``phase(text)`` method (the CLI's), told each step (load, scale, place markers, write).
+    ``solver``: MarkerPlacer's static pose by OpenSim's own solve, stopping where OpenSim stops ("opensim", the
+    default: OpenSim's scaled model), or at the minimum of its cost ("exact")."""
+    if solver not in PLACER_SOLVERS:
+        raise ConfigError(f"MarkerPlacer solver must be one of {', '.join(PLACER_SOLVERS)}, not {solver!r}")
+
     def phase(text: str) -> None:
         if hasattr(progress, "phase"):
             progress.phase(text)
@@ -591,7 +615,7 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
     if run_placer:
         static = table_of(pl.marker_file, "MarkerPlacer")
         phase("placing markers (MarkerPlacer: static-pose IK)")
-        placed, placement = place_markers(scaled_model, setup, static, warn)
+        placed, placement = place_markers(scaled_model, setup, static, warn, solver)
         placed_markers = placed.markers
         placed_tree = model_with_markers_tree(scaled_tree, placed.markers)
     result = ScaleRunResult(setup, scales, results, placed_tree if placed_tree is not None else scaled_tree,

@@ -51,7 +51,7 @@ def _outputs(out) -> list[str]:
 
 def cmd_opensim_ik(a) -> list[str]:
     from imukin.workflow import run_marker_ik_setup
-    out = run_marker_ik_setup(a.setup, a.model, a.results_dir, a.overwrite, progress=a.progress)
+    out = run_marker_ik_setup(a.setup, a.model, a.results_dir, a.overwrite, progress=a.progress, solver=a.solver)
     lines = out.lines + _outputs(out)
     shown = warnings_to_stderr(lines)
     return _json_lines(out, lines) if a.json else shown
@@ -81,6 +81,10 @@ def register(sub) -> None:
     c.add_argument("--results-dir", metavar="DIR",
                    help="folder for every output, the .mot included (default: the setup's <results_directory>, "
                         "the .mot where <output_motion_file> says, both relative to the setup file as in OpenSim)")
+    c.add_argument("--solver", choices=("exact", "opensim"), default="exact",
+                   help="exact: the exact minimum of OpenSim's cost, at or below OpenSim's cost on every frame, fast; "
+                        "opensim: OpenSim's own per-frame solve (Simbody's Assembler and the optimizer it picks, at "
+                        "the setup's <accuracy>), its answers frame by frame, slower (default: %(default)s)")
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.add_argument("--json", action="store_true", help=_JSON)
     c.set_defaults(func=cmd_opensim_ik, progress_unit="frames")

@@ -18,6 +18,10 @@ def add_arguments(c) -> None:
     c.add_argument("-o", "--output", metavar="OSIM", help="the final model (default: the MarkerPlacer's "
                    "<output_model_file>, or the ModelScaler's when no markers are placed); the setup's other "
                    "outputs are written as it names them")
+    c.add_argument("--solver", choices=("opensim", "exact"), default="opensim",
+                   help="MarkerPlacer's static pose: opensim: OpenSim's own solve, stopping where OpenSim 4.6 stops "
+                        "(accuracy 1e-4), so the placed markers are OpenSim's; exact: the exact minimum of its cost "
+                        "(markers up to ~9 mm from OpenSim's on gait2354) (default: %(default)s)")
     c.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     c.add_argument("--json", action="store_true", help="print the summary as JSON only (scale factors, "
                    "measurements, markers moved [m], files written)")
@@ -25,7 +29,8 @@ def add_arguments(c) -> None:
 
 def run(a) -> list[str]:
     from imukin.calibration.scale import run_scale_setup
-    res = run_scale_setup(a.setup, a.output, overwrite=a.overwrite, progress=getattr(a, "progress", None))
+    res = run_scale_setup(a.setup, a.output, overwrite=a.overwrite, progress=getattr(a, "progress", None),
+                          solver=a.solver)
     if a.json:
         return [json.dumps(res.to_dict())]
     return res.summary().splitlines()

@@ -49,7 +49,7 @@ from imukin.ik import kernels
 from imukin.ik.solver import IKResult, IKSettings, OrientationIK, _as_matrices, missing_data_notes
 from imukin.model import Model
 
-__all__ = ["OpenSenseSolverSettings", "OpenSenseIK", "simbody_q_order"]
+__all__ = ["OpenSenseSolverSettings", "OpenSenseIK", "simbody_q_order", "ipopt_problem"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,41 @@ def _constraints(q, locked, qdef, cp_dep, cp_ind, cp_fn, cp_scale, fn_bp0, fn_nb
         out[nl + k] = q[cp_dep[k]] - cp_scale[k] * v
         J[nl + k, pos[cp_dep[k]]] = 1.0
         J[nl + k, pos[cp_ind[k]]] = -cp_scale[k] * d
+
+
+def ipopt_problem(n: int, m: int, objective, gradient, constraints, jacobian, lb, ub, options: dict, it: list):
+    """A cyipopt problem as Simbody's InteriorPointOptimizer poses it: n variables in [lb, ub], m equality
+    constraints c(x) = 0 with a dense Jacobian (row-major, m*n values); ``it[0]`` holds the iteration count
+    after a solve. ``objective(x) -> f``, ``gradient(x) -> (n,)``, ``constraints(x) -> (m,)``,
+    ``jacobian(x) -> (m*n,)``."""
+    import cyipopt
+
+    rows, cols = np.nonzero(np.ones((m, n))) if m else (np.zeros(0, int), np.zeros(0, int))
+
+    class _Problem:
+        def objective(self, x):
+            return objective(x)
+
+        def gradient(self, x):
+            return gradient(x)
+
+        def constraints(self, x):
+            return constraints(x)
+
+        def jacobian(self, x):
+            return jacobian(x)
+
+        def jacobianstructure(self):
+            return rows, cols
+
+        def intermediate(self, alg_mod, iter_count, *a):
+            it[0] = iter_count
+            return True
+
+    nlp = cyipopt.Problem(n=n, m=m, problem_obj=_Problem(), lb=lb, ub=ub, cl=np.zeros(m), cu=np.zeros(m))
+    for k, v in options.items():
+        nlp.add_option(k, v)
+    return nlp
 
 
 def simbody_q_order(model: Model) -> np.ndarray:
@@ -202,40 +237,11 @@ class OpenSenseIK:
 
         self._last = last
 
-        import cyipopt
-
-        it = self._iter = [0]
-        rows, cols = np.nonzero(np.ones((m, n))) if m else (np.zeros(0, int), np.zeros(0, int))
-
-        class _Problem:
-            def objective(self, x):
-                evaluate(x)
-                return last["f"]
-
-            def gradient(self, x):
-                evaluate(x)
-                return g[order]
-
-            def constraints(self, x):
-                evaluate(x)
-                return cons_v.copy()
-
-            def jacobian(self, x):
-                evaluate(x)
-                return J.ravel().copy()
-
-            def jacobianstructure(self):
-                return rows, cols
-
-            def intermediate(self, alg_mod, iter_count, *a):
-                it[0] = iter_count
-                return True
-
-        nlp = cyipopt.Problem(n=n, m=m, problem_obj=_Problem(), lb=self.lbx, ub=self.ubx,
-                              cl=np.zeros(m), cu=np.zeros(m))
-        for k, v in self.settings.ipopt_options().items():
-            nlp.add_option(k, v)
-        self._nlp = nlp
+        self._iter = [0]
+        self._nlp = ipopt_problem(
+            n, m, lambda x: (evaluate(x), last["f"])[1], lambda x: (evaluate(x), g[order])[1],
+            lambda x: (evaluate(x), cons_v.copy())[1], lambda x: (evaluate(x), J.ravel().copy())[1],
+            self.lbx, self.ubx, self.settings.ipopt_options(), self._iter)
 
     # ------------------------------------------------------------------ solve
     def _ipopt(self, x0, Rm, valid):
