@@ -167,6 +167,101 @@ def test_coordinate_task_manual_value_and_strict_constraints_against_opensim(gai
     np.testing.assert_allclose(res.rms_m, e_ref.column("marker_error_RMS"), rtol=0, atol=MARKER_ERR_M)
 
 
+# ------------------------------------------------------------------ OpenSim's own solver (--solver opensim)
+def _write_perturbed(folder, setup_text, dm):
+    """The walk1 trial with every marker coordinate moved by ``dm`` [m], written beside a copy of the setup."""
+    from imukin.io.markers import MarkerTable, write_trc
+    folder.mkdir()
+    shutil.copy(GAIT / "subject01_simbody.osim", folder / "subject01_simbody.osim")
+    tab = read_trc(GAIT / "subject01_walk1.trc")
+    write_trc(MarkerTable(tab.time_s, tab.names, tab.positions_m + dm, tab.rate_hz), folder / "subject01_walk1.trc",
+              units="mm")
+    (folder / "setup.xml").write_text(setup_text.replace("<model_file>subject01_simbody.osim",
+                                                         f"<model_file>{folder / 'subject01_simbody.osim'}"))
+    return folder / "setup.xml"
+
+
+def _opensim_on(osim, setup):
+    tool = osim.InverseKinematicsTool(str(setup))
+    tool.setResultsDir(str(setup.parent / "res"))
+    tool.setOutputMotionFileName(str(setup.parent / "out.mot"))
+    (setup.parent / "res").mkdir()
+    assert tool.run()
+    return read_mot(setup.parent / "out.mot"), read_mot(setup.parent / "res" / "subject01_ik_marker_errors.sto")
+
+
+@pytest.fixture(scope="module")
+def opensim_band(opensim, tmp_path_factory):
+    """How far OpenSim 4.6 at the shipped accuracy (1e-5) moves when every marker moves by 1e-12 m (1e-9 mm,
+    round-off): (angles [deg/m], RMS column [m], max column [m]), the largest over frames. Its early stops are
+    decided by round-off, so this is the closest any other implementation can be expected to come to it."""
+    tmp = tmp_path_factory.mktemp("osim_band")
+    text = need(SETUP).read_text()
+    qa, ea = _opensim_on(opensim, _write_perturbed(tmp / "a", text, 0.0))
+    qb, eb = _opensim_on(opensim, _write_perturbed(tmp / "b", text, 1e-12))
+    return (np.abs(qa.values - qb.values).max(), np.abs(ea.column("marker_error_RMS") - eb.column("marker_error_RMS")).max(),
+            np.abs(ea.column("marker_error_max") - eb.column("marker_error_max")).max())
+
+
+def _replica_against(model, t, names, P, setup, q_ref, e_ref, tmp, band):
+    """--solver opensim on ``setup`` against OpenSim's outputs on it: figures, and the asserts they share."""
+    from imukin.workflow import run_marker_ik_setup
+    out = run_marker_ik_setup(setup, results_dir=tmp, solver="opensim")
+    res = out.result
+    rot = res.rotational
+    q_os = _q_of(model, q_ref, rot)
+    d = np.abs(_diff_deg(res.q, q_os, rot)).max()
+    rms = np.abs(res.rms_m - e_ref.column("marker_error_RMS")).max()
+    mx = np.abs(res.max_m - e_ref.column("marker_error_max")).max()
+    tse = np.abs(res.total_squared_error_m2 - e_ref.column("total_squared_error")).max()
+    st, tasks = _setup_tasks(setup, model)
+    ik = MarkerIK(model, st.marker_weights, tasks, MarkerIKSettings(constraint_weight=st.constraint_weight))
+    sel = slice(int(np.argmin(np.abs(t - st.time_range[0]))), int(np.argmin(np.abs(t - st.time_range[1]))) + 1)
+    exact = ik.solve(t[sel], P[sel], names)
+    c_os = ik.cost(q_os, P[sel], names)
+    print(f"--solver opensim vs OpenSim: angles {d:.3g} deg, total squared {tse:.2g} m^2, RMS {rms * 1e3:.4f} mm, "
+          f"max {mx * 1e3:.4f} mm; OpenSim vs itself (markers +1e-12 m): angles {band[0]:.3g} deg, RMS "
+          f"{band[1] * 1e3:.4f} mm, max {band[2] * 1e3:.4f} mm; cost above the minimum: ours mean "
+          f"{(res.cost - exact.cost).mean():.3g}, OpenSim's {(c_os - exact.cost).mean():.3g}")
+    # as close to OpenSim as OpenSim is to itself under a round-off change of its input
+    assert d < 2 * band[0] and rms < 2 * band[1] and mx < 2 * band[2], (d, rms, mx, band)
+    # the cost per frame: OpenSim's (both stop short of the minimum by the same amounts, on average)
+    np.testing.assert_allclose(res.cost, c_os, rtol=1e-4, atol=0)
+    assert np.all(res.cost >= exact.cost - 1e-12)
+    gap_ours, gap_os = (res.cost - exact.cost).mean(), (c_os - exact.cost).mean()
+    assert 0.5 < gap_ours / gap_os < 2, (gap_ours, gap_os)
+    assert any("OpenSim solver: Simbody's L-BFGS at accuracy 1e-05" in line for line in out.lines), out.lines
+    assert any("stopped short of the minimum on" in line for line in out.lines), out.lines
+    return out
+
+
+def test_opensim_solver_reproduces_opensim_as_shipped(gait, reference, opensim_band, tmp_path):
+    """--solver opensim (Simbody's L-BFGS replica, the setup's accuracy 1e-5, assemble then track) against
+    OpenSim 4.6 on the setup as shipped: angles, the three marker-error columns and the cost per frame."""
+    model, t, names, P = gait
+    (q_def, e_def, _, setup), _ = reference
+    assert opensim_band[2] > 5e-5   # OpenSim's own round-off band on the max column: 0.104 mm measured
+    out = _replica_against(model, t, names, P, setup, q_def, e_def, tmp_path / "ours", opensim_band)
+    assert "imukin_solver=opensim" in out.mot_path.read_text()
+
+
+def test_opensim_solver_with_a_manual_task_and_strict_constraints(gait, opensim, opensim_band, tmp_path):
+    """A second setup: a soft manual-value task (subtalar_angle_r at 0.2 rad, weight 5) and constraint_weight
+    Infinity, at the shipped accuracy, against OpenSim 4.6 on the same setup."""
+    model, t, names, P = gait
+    text = need(SETUP).read_text().replace("<constraint_weight>20</constraint_weight>",
+                                           "<constraint_weight>Inf</constraint_weight>")
+    root = ET.fromstring(text.split("?>", 1)[1])
+    for task in root.iter("IKCoordinateTask"):
+        if task.get("name") == "subtalar_angle_r":
+            task.find("value_type").text = "manual_value"
+            task.find("value").text = "0.2"
+            task.find("weight").text = "5"
+    text = '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(root, encoding="unicode")
+    q_ref, e_ref, _, setup = _run_opensim(opensim, tmp_path, text, "task")
+    _replica_against(model, t, names, P, setup, q_ref, e_ref, tmp_path / "ours", opensim_band)
+
+
 # ------------------------------------------------------------------------------------------- synthetic
 def _scipy_frame(model, ik, obs, valid, weights, tasks, q0):
     """Independent minimum of the same cost: scipy least squares on the numpy forward kinematics."""
