@@ -253,6 +253,43 @@ def test_placed_markers_match_opensim_as_shipped(ours, ours_exact, reference):
     assert ours_exact[1].placement.solver.startswith("exact")
 
 
+def test_placer_solve_is_opensims_step_for_step(tmp_path, opensim, monkeypatch):
+    """The static-pose solve follows OpenSim's own: OpenSim 4.6's debug log of MarkerPlacer's assemble (goal
+    before and after, number of goal gradients) against what imukin's replica of Simbody's L-BFGS did."""
+    import imukin.ik.marker_assembler as ma
+    from imukin.calibration.scale import run_scale_setup
+    log = tmp_path / "opensim.log"
+    opensim.Logger.addFileSink(str(log))
+    opensim.Logger.setLevelString("debug")
+    try:
+        assert opensim.ScaleTool(str(_write_setup(tmp_path / "opensim"))).run()
+    finally:
+        opensim.Logger.setLevelString("info")
+        opensim.Logger.removeFileSink()
+    text = log.read_text()
+    before = float(re.findall(r"UNASSEMBLED CONFIGURATION \(.*cost=([-0-9.e+]+)\)", text)[-1])
+    after = float(re.findall(r"ASSEMBLED CONFIGURATION \(acc=.*cost=([-0-9.e+]+)\)", text)[-1])
+    grads = int(re.findall(r"evals: goal=\d+ grad=(\d+)", text)[-1])
+    runs = []
+    real = ma.lbfgs
+
+    def spy(fg, x0, eps, m=50, **kw):
+        out = real(fg, x0, eps, m, **kw)
+        runs.append((fg(x0)[0], out[1], out[3], eps, m))
+        return out
+    monkeypatch.setattr(ma, "lbfgs", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_scale_setup(_write_setup(tmp_path / "imukin"), write=False)
+    assert len(runs) == 1
+    f0, f1, nfun, eps, m = runs[0]
+    print(f"OpenSim: goal {before!r} -> {after!r}, {grads} gradients; imukin: {f0!r} -> {f1!r}, {nfun}")
+    assert (eps, m) == (1e-4, 50)
+    assert abs(f0 - before) <= 1e-12 * before       # the same problem at the start
+    assert nfun == grads                            # the same number of steps and line-search trials (125)
+    assert abs(f1 - after) <= 1e-6 * after          # stopped at the same point (measured 1e-8 apart)
+
+
 def test_placed_markers_match_opensim_with_other_tasks(tmp_path, opensim):
     """Not tuned to one file: other coordinate tasks (lumbar_extension held at 0.2 rad with weight 5, mtp_angle_r
     task off) and other marker weights, against OpenSim 4.6's ScaleTool on the same edited setup."""

@@ -508,3 +508,37 @@ def test_blank_leading_frames_do_not_derail_the_rest(lead, markers):
     st = MarkerIK(model, w).streaming(marker_names=t.names)
     q = np.array([st.update(P[i]) for i in range(n)])
     np.testing.assert_allclose(q[lead:], ref.q[lead:], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("cw, algorithm", [("Inf", "ipopt"), ("10", "lbfgsb")])
+def test_rajagopal_opensim_solver_picks_simbodys_optimizer(rajagopal, opensim, cw, algorithm):
+    """--solver opensim on a model with locks, a coupler and clamped ranges: IPOPT with the locks and the coupler
+    as equalities (constraint_weight Infinity), L-BFGS-B within the ranges (a finite weight), as Simbody picks;
+    against OpenSim 4.6 on the same setup (accuracy 1e-9). Simbody's L-BFGS-B 2.1 is not reproduced step for
+    step (scipy's stands in): the result says so."""
+    from imukin.ik.marker_assembler import OpenSimMarkerIK
+    from imukin.workflow import run_marker_ik_setup
+    model, tmp = rajagopal
+    name = f"rajos_{cw}"
+    (tmp / f"{name}.xml").write_text(_rajagopal_setup(tmp, cw, name))
+    (tmp / name).mkdir()
+    assert opensim.InverseKinematicsTool(str(tmp / f"{name}.xml")).run()
+    ref = read_mot(tmp / f"{name}.mot")
+    (tmp / f"{name}.mot").unlink()
+    st = read_marker_ik_setup(tmp / f"{name}.xml")
+    ik = OpenSimMarkerIK(model, st.marker_weights, settings=MarkerIKSettings(constraint_weight=st.constraint_weight,
+                                                                             accuracy=st.accuracy))
+    assert ik.algorithm == algorithm
+    out = run_marker_ik_setup(tmp / f"{name}.xml", results_dir=tmp / f"{name}_imukin", solver="opensim")
+    assert any(ik.solver_name in line for line in out.lines), out.lines
+    ours = read_mot(out.mot_path)
+    assert ours.labels == ref.labels
+    d = np.abs(ours.values - ref.values)
+    print(f"{algorithm}: max |imukin - OpenSim| {d.max():.2e} ({ref.labels[int(np.argmax(d.max(axis=0)))]})")
+    assert d.max() < (5e-5 if cw == "Inf" else 5e-4), ref.labels[int(np.argmax(d.max(axis=0)))]  # 9.6e-6, 1.8e-4
+    assert any("does not reproduce step for step" in line for line in out.lines) == (algorithm == "lbfgsb")
+    if cw == "Inf":   # the equalities hold
+        k = model.coord_index("knee_angle_r_beta")
+        np.testing.assert_allclose(out.result.q[:, k], model.complete(out.result.q)[:, k], atol=1e-8)
+        j = model.coord_index("subtalar_angle_r")
+        np.testing.assert_allclose(out.result.q[:, j], model.default_q[j], atol=1e-8)

@@ -16,9 +16,9 @@ runs the optimizer Simbody's ``Optimizer`` picks for it:
   Simbody's options (:func:`imukin.ik.assembler.ipopt_problem`, as OpenSense's replica);
 - without, and without a clamped coordinate: Simbody's own L-BFGS, step for step
   (:mod:`imukin.ik.simbody_lbfgs`; gait2354 is this case);
-- without, but with a clamped coordinate: L-BFGS-B (Simbody bundles version 2.1 of Nocedal's code,
-  ``factr`` 1e7, ``pgtol`` = accuracy; this uses scipy's version 3.0 with the same settings, which takes
-  the same steps while no bound is met and may differ once one is).
+- without, but with a clamped coordinate: Simbody's L-BFGS-B 2.1 (``factr`` 1e7, ``pgtol`` = accuracy),
+  NOT reproduced: scipy's L-BFGS-B 3.0 run to ``pgtol`` = accuracy stands in (with factr it stops far
+  short of where Simbody's gets), and the result's notes say so.
 
 Simbody's short cuts are kept: a frame whose goal at its start is below (accuracy/10)^2 is not solved,
 and ``assemble`` keeps its start when its optimizer made the goal worse.
@@ -61,7 +61,9 @@ class OpenSimMarkerIK:
         self.model = model
         coords = model.coordinates
         strict = ex.strict
-        self.lock_cons = [i for i, c in enumerate(coords) if c.locked and i not in ex.locked_exact] if strict else []
+        # a coordinate task on a locked coordinate locks it (lockQ: not a variable); other locks are constraints
+        task_locked = {t.name for t in ex.tasks if t.weight > 0}
+        self.lock_cons = [i for i, c in enumerate(coords) if c.locked and c.name not in task_locked] if strict else []
         self.coupler_cons = list(range(len(model.couplers))) if strict else []
         if self.lock_cons or self.coupler_cons:
             self.algorithm = "ipopt"   # every coordinate a variable, the constraints as equalities
@@ -108,9 +110,12 @@ class OpenSimMarkerIK:
             x, _, it, _, status = lbfgs(fg, x0, acc, m=50)
             return x, it, status
         if self.algorithm == "lbfgsb":
+            # scipy's L-BFGS-B 3.0 with factr's relative-reduction stop crawls to a halt far short of where
+            # Simbody's 2.1 gets (Rajagopal, accuracy 1e-9: 7.7 deg off OpenSim); run to pgtol alone it agrees
+            # with OpenSim to 1.8e-4 deg there. Not Simbody's steps: the note in solve() says so.
             from scipy.optimize import minimize
             r = minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=list(zip(self.lb, self.ub)),
-                         options={"maxcor": 50, "ftol": 1e7 * np.finfo(float).eps, "gtol": acc,
+                         options={"maxcor": 50, "ftol": 0.0, "gtol": acc,
                                   "maxiter": 100000, "maxfun": 1000000, "maxls": 20})
             return np.asarray(r.x, float), int(r.nit), "converged" if r.success else str(r.message)
         return cons(x0)
@@ -229,6 +234,10 @@ class OpenSimMarkerIK:
         if self.settings.undetermined == "nan":
             q_out[held] = np.nan
         notes = list(ref.notes)
+        if self.algorithm == "lbfgsb":
+            notes.append("warning: with clamped coordinates and no equality constraint OpenSim uses Simbody's L-BFGS-B "
+                         "2.1, which imukin does not reproduce step for step (scipy's L-BFGS-B, run to the projected-"
+                         "gradient tolerance = accuracy, stands in): OpenSim's early stops may differ from these")
         if failed:
             notes.append(f"warning: OpenSim's optimizer stopped on a failure on {len(failed)} frame(s) (first at "
                          f"{failed[0][0]:.3f} s: {failed[0][1]}); the point it stopped at is kept, as OpenSim keeps it")
