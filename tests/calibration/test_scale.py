@@ -5,6 +5,7 @@ Both tools run the shared setup rewritten with absolute input paths, writing int
 
 from __future__ import annotations
 
+import json
 import re
 import warnings
 import xml.etree.ElementTree as ET
@@ -803,3 +804,25 @@ def test_measurement_error_points_at_the_wrong_child(tmp_path, capsys, old, new,
     line = _error_line(err)
     assert f"{setup}:{want}:" in line, (want, line)
     _only_inputs(tmp_path)
+
+
+def test_scale_solver_option_is_recorded(tmp_path, capsys):
+    """--solver exact|opensim picks MarkerPlacer's static-pose solve; the JSON and the summary name it; a wrong
+    value is refused (CLI: argparse, exit 2; API: ConfigError) before anything is written."""
+    from imukin.calibration.scale import run_scale_setup
+    from imukin.errors import ConfigError
+    setup = _write_setup(tmp_path / "a")
+    rc, out, err = _cli(["opensim", "scale", setup, "--solver", "exact", "--json"], capsys)
+    assert rc == 0, err
+    assert json.loads(out)["placement"]["solver"] == "exact (the minimum)"
+    setup = _write_setup(tmp_path / "b")
+    rc, out, err = _cli(["opensim", "scale", setup], capsys)
+    assert rc == 0, err
+    assert "static pose solver: opensim (Simbody's L-BFGS, accuracy 0.0001, as OpenSim's MarkerPlacer)" in out
+    setup = _write_setup(tmp_path / "c")
+    with pytest.raises(SystemExit) as ex:
+        _cli(["opensim", "scale", setup, "--solver", "lbfgs"], capsys)
+    assert ex.value.code == 2 and "invalid choice: 'lbfgs'" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="MarkerPlacer solver must be one of opensim, exact"):
+        run_scale_setup(setup, solver="lbfgs")
+    _only_inputs(tmp_path / "c")

@@ -233,3 +233,29 @@ def test_no_model_marker_in_the_data_names_both_sides(trial, capsys):
     assert rc == 2 and not out.exists() and not (trial / "w_marker_errors.sto").exists()
     assert len(err.strip().splitlines()) == 1 and err.startswith("imukin: error: ")
     assert "none of the 39 markers of model 'subject01'" in err and "41 markers: XR.ASIS, XL.ASIS" in err and "R.ASIS" in err
+
+
+def test_opensim_ik_solver_option(trial, capsys):
+    """--solver opensim names OpenSim's optimizer and the early stops in the summary and the .mot header;
+    --solver exact (the default) says how it relates to OpenSim's; a wrong value is one line, exit 2."""
+    p = trial / "subject01_Setup_IK.xml"
+    p.write_text(p.read_text().replace("<time_range> 0.4 1.6</time_range>", "<time_range> 0.4 0.5</time_range>"))
+    rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "os", "--solver", "opensim", "--json"], capsys)
+    assert rc == 0, err
+    doc = json.loads(out)
+    assert doc["frames"] == 7
+    assert any("OpenSim solver: Simbody's L-BFGS at accuracy 1e-05" in line for line in doc["summary"])
+    assert any("OpenSim's solver" in line and ("stopped short" in line or "reached the minimum" in line)
+               for line in doc["summary"])
+    assert "imukin_solver=opensim" in (trial / "os" / "subject01_walk1_ik.mot").read_text()
+    rc, out, err = _run(["opensim", "ik", p, "--results-dir", trial / "ex"], capsys)
+    assert rc == 0, err
+    assert "exact minimum of OpenSim's cost on every frame" in out and "--solver opensim reproduces" in out
+    assert "imukin_solver=exact" in (trial / "ex" / "subject01_walk1_ik.mot").read_text()
+    with pytest.raises(SystemExit) as ex:
+        _run(["opensim", "ik", p, "--results-dir", trial / "bad", "--solver", "ipopt"], capsys)
+    assert ex.value.code == 2 and "invalid choice: 'ipopt'" in capsys.readouterr().err
+    assert not (trial / "bad").exists()
+    from imukin.workflow import run_marker_ik_setup
+    with pytest.raises(ConfigError, match="solver must be one of exact, opensim"):
+        run_marker_ik_setup(p, results_dir=trial / "bad", solver="ipopt")
