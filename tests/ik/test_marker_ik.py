@@ -520,7 +520,10 @@ def test_rajagopal_opensim_solver_picks_simbodys_optimizer(rajagopal, opensim, c
     from imukin.workflow import run_marker_ik_setup
     model, tmp = rajagopal
     name = f"rajos_{cw}"
-    (tmp / f"{name}.xml").write_text(_rajagopal_setup(tmp, cw, name))
+    # L-BFGS-B to pgtol 1e-9 takes ~800 iterations a frame: ten frames are enough there
+    (tmp / f"{name}.xml").write_text(_rajagopal_setup(tmp, cw, name).replace(
+        "<time_range>0 0.19</time_range>", "<time_range>0 0.19</time_range>" if cw == "Inf" else
+        "<time_range>0 0.09</time_range>"))
     (tmp / name).mkdir()
     assert opensim.InverseKinematicsTool(str(tmp / f"{name}.xml")).run()
     ref = read_mot(tmp / f"{name}.mot")
