@@ -20,6 +20,10 @@ from imukin.ik.kernels import (OP_FIXED, OP_ROT, _axis_rot, _copy33, _matmul3, a
                                fn_eval2, lm_step)
 
 
+#: [rad or m] a step below this is followed by a chord step (the last Hessian), above it by a Newton step
+CHORD_BELOW = 1e-4
+
+
 @njit(cache=True)
 def poses(q, active, node_parent, node_op0, node_op1, op_kind, op_axis, op_R, op_p, op_coord, op_fn,
           fn_bp0, fn_nbp, fn_bp, fn_row0, fn_coefs, fn_orig, Rg, pg, axG, orgG, dfn, ddfn):
@@ -71,6 +75,9 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
     coordinates (Gauss-Newton plus the markers' second-order term; D the Gauss-Newton diagonal, to scale the
     damping); err_out (M,) marker distances [m] (NaN where absent), loc_out (M, 3) model markers.
     ``mode``: 0 cost only, 1 also the gradient, 2 also the Hessian.
+    Gradient and Hessian are summed by bodies, not by markers: the weighted moments of the markers' positions
+    and errors per node, then per subtree; every op pair then takes O(1) from the moments of the deeper op's
+    subtree (O(markers + op pairs), not O(markers x chain length^2)). mk_ops and mk_cols are not used here.
     Returns (cost, weight of the present markers)."""
     nf = free.shape[0]
     nq = q.shape[0]
@@ -88,30 +95,35 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
     for i in range(mk_node.shape[0]):
         if valid[i]:
             wsum += w[i]
-    Jq = np.zeros((3, nq))
-    J = np.zeros((3, nf))
-    L = mk_ops.shape[1]
-    bv = np.empty((L, 3))   # d p / d theta of each op of the chain
-    tv = np.empty((L, 3))   # e x axis (rotations)
-    Hq = np.zeros((nq, nq) if mode == 2 else (1, 1))  # second-order term in coordinate space
-    H2 = np.zeros((nf, nf) if mode == 2 else (1, 1))
     n_nodes = node_parent.shape[0]
+    big = mode == 2
     Ev = np.empty((n_nodes, 3))  # per node, then per subtree: sum w_i e_i / sum w
     Cv = np.empty((n_nodes, 3))  # sum w_i p_i x e_i / sum w
+    S0 = np.empty(n_nodes if big else 0)  # sum w_i / sum w
+    S1 = np.empty((n_nodes if big else 0, 3))  # sum w_i p_i / sum w
+    S2 = np.empty((n_nodes if big else 0, 3, 3))  # sum w_i p_i p_i^T / sum w
+    Mm = np.empty((n_nodes if big else 0, 3, 3))  # sum w_i e_i p_i^T / sum w
     gq = np.empty(nq)
     e = np.empty(3)
     pm = np.empty(3)
     cost_m = 0.0
-    if mode == 1:
+    if mode >= 1:
         # gradient by bodies: for a rotation op (axis a through o) sum_i w_i e_i . (a x (p_i - o)) =
         # a . (sum_i w_i p_i x e_i - o x sum_i w_i e_i) over the markers downstream of it; for a translation
         # a . sum_i w_i e_i. Ev, Cv: those sums per node, then per subtree (O(markers + ops), not
-        # O(markers x chain length) as the marker loop below)
+        # O(markers x chain length))
         for a in range(active.shape[0]):
             n = active[a]
             for r in range(3):
                 Ev[n, r] = 0.0
                 Cv[n, r] = 0.0
+            if big:
+                S0[n] = 0.0
+                for r in range(3):
+                    S1[n, r] = 0.0
+                    for s in range(3):
+                        S2[n, r, s] = 0.0
+                        Mm[n, r, s] = 0.0
     for i in range(mk_node.shape[0]):
         n = mk_node[i]
         for r in range(3):
@@ -127,118 +139,23 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
         cost_m += w[i] * d2
         if mode == 0 or w[i] == 0.0:
             continue
-        if mode == 1:  # gradient only: the weighted errors and their moments, summed per body (below)
-            wi = w[i] / wsum
-            Ev[n, 0] += wi * e[0]
-            Ev[n, 1] += wi * e[1]
-            Ev[n, 2] += wi * e[2]
-            Cv[n, 0] += wi * (pm[1] * e[2] - pm[2] * e[1])
-            Cv[n, 1] += wi * (pm[2] * e[0] - pm[0] * e[2])
-            Cv[n, 2] += wi * (pm[0] * e[1] - pm[1] * e[0])
-            continue
-        for m in range(mk_ops.shape[1]):
-            o = mk_ops[i, m]
-            if o < 0:
-                break
-            c = op_coord[o]
-            for r in range(3):
-                Jq[r, c] = 0.0
-        for m in range(mk_cols.shape[1]):
-            k = mk_cols[i, m]
-            if k < 0:
-                break
-            J[0, k] = 0.0
-            J[1, k] = 0.0
-            J[2, k] = 0.0
-        for m in range(mk_ops.shape[1]):
-            o = mk_ops[i, m]
-            if o < 0:
-                break
-            c = op_coord[o]
-            f = dfn[o]
-            if op_kind[o] == OP_ROT:
-                lx = pm[0] - orgG[o, 0]
-                ly = pm[1] - orgG[o, 1]
-                lz = pm[2] - orgG[o, 2]
-                Jq[0, c] += f * (axG[o, 1] * lz - axG[o, 2] * ly)
-                Jq[1, c] += f * (axG[o, 2] * lx - axG[o, 0] * lz)
-                Jq[2, c] += f * (axG[o, 0] * ly - axG[o, 1] * lx)
-            else:
-                Jq[0, c] += f * axG[o, 0]
-                Jq[1, c] += f * axG[o, 1]
-                Jq[2, c] += f * axG[o, 2]
-        # second-order term e . d2p/dq_a dq_b: for op j at or before op k (root first), d/dtheta_j of
-        # d p/d theta_k is a_j x (d p/d theta_k) for a rotation j and 0 for a translation j
         wi = w[i] / wsum
-        nop = 0
-        for m in range(L if mode == 2 else 0):
-            o = mk_ops[i, m]
-            if o < 0:
-                break
-            nop += 1
-            if op_kind[o] == OP_ROT:
-                lx = pm[0] - orgG[o, 0]
-                ly = pm[1] - orgG[o, 1]
-                lz = pm[2] - orgG[o, 2]
-                bv[m, 0] = axG[o, 1] * lz - axG[o, 2] * ly
-                bv[m, 1] = axG[o, 2] * lx - axG[o, 0] * lz
-                bv[m, 2] = axG[o, 0] * ly - axG[o, 1] * lx
-                tv[m, 0] = e[1] * axG[o, 2] - e[2] * axG[o, 1]
-                tv[m, 1] = e[2] * axG[o, 0] - e[0] * axG[o, 2]
-                tv[m, 2] = e[0] * axG[o, 1] - e[1] * axG[o, 0]
-            else:
-                bv[m, 0] = axG[o, 0]
-                bv[m, 1] = axG[o, 1]
-                bv[m, 2] = axG[o, 2]
-        for m1 in range(nop):
-            o1 = mk_ops[i, m1]
-            c1 = op_coord[o1]
-            f1 = dfn[o1]
-            if ddfn[o1] != 0.0:
-                Hq[c1, c1] += wi * ddfn[o1] * (e[0] * bv[m1, 0] + e[1] * bv[m1, 1] + e[2] * bv[m1, 2])
-            if op_kind[o1] != OP_ROT or f1 == 0.0:
-                continue
-            for m2 in range(m1, nop):
-                o2 = mk_ops[i, m2]
-                v = wi * f1 * dfn[o2] * (tv[m1, 0] * bv[m2, 0] + tv[m1, 1] * bv[m2, 1] + tv[m1, 2] * bv[m2, 2])
-                c2 = op_coord[o2]
-                Hq[c1, c2] += v
-                if m2 != m1:
-                    Hq[c2, c1] += v
-        # J = Jq E over the coordinates of this marker's chain; each op's coordinate once
-        for m in range(mk_ops.shape[1]):
-            o = mk_ops[i, m]
-            if o < 0:
-                break
-            c = op_coord[o]
-            if Jq[0, c] == 0.0 and Jq[1, c] == 0.0 and Jq[2, c] == 0.0:
-                continue
-            for z in range(coord_nz.shape[1]):
-                k = coord_nz[c, z]
-                if k < 0:
-                    break
-                ek = E[c, k]
-                J[0, k] += Jq[0, c] * ek
-                J[1, k] += Jq[1, c] * ek
-                J[2, k] += Jq[2, c] * ek
-            Jq[0, c] = 0.0  # a coordinate driving several ops of the chain: counted once
-            Jq[1, c] = 0.0
-            Jq[2, c] = 0.0
-        for a in range(mk_cols.shape[1]):
-            k = mk_cols[i, a]
-            if k < 0:
-                break
-            g[k] += wi * (J[0, k] * e[0] + J[1, k] * e[1] + J[2, k] * e[2])
-            if mode < 2:
-                continue
-            for b in range(mk_cols.shape[1]):
-                l = mk_cols[i, b]
-                if l < 0:
-                    break
-                if l >= k:
-                    H[k, l] += wi * (J[0, k] * J[0, l] + J[1, k] * J[1, l] + J[2, k] * J[2, l])
+        Ev[n, 0] += wi * e[0]
+        Ev[n, 1] += wi * e[1]
+        Ev[n, 2] += wi * e[2]
+        Cv[n, 0] += wi * (pm[1] * e[2] - pm[2] * e[1])
+        Cv[n, 1] += wi * (pm[2] * e[0] - pm[0] * e[2])
+        Cv[n, 2] += wi * (pm[0] * e[1] - pm[1] * e[0])
+        if big:
+            S0[n] += wi
+            for r in range(3):
+                wp = wi * pm[r]
+                S1[n, r] += wp
+                for s in range(3):
+                    S2[n, r, s] += wp * pm[s]
+                    Mm[n, r, s] += wi * e[r] * pm[s]
     cost = cost_m / (2.0 * wsum) if wsum > 0.0 else 0.0
-    if mode == 1 and wsum > 0.0:
+    if mode >= 1 and wsum > 0.0:
         for a in range(active.shape[0] - 1, -1, -1):  # children after their parents in ``active``
             n = active[a]
             p = node_parent[n]
@@ -246,6 +163,13 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 for r in range(3):
                     Ev[p, r] += Ev[n, r]
                     Cv[p, r] += Cv[n, r]
+                if big:
+                    S0[p] += S0[n]
+                    for r in range(3):
+                        S1[p, r] += S1[n, r]
+                        for s in range(3):
+                            S2[p, r, s] += S2[n, r, s]
+                            Mm[p, r, s] += Mm[n, r, s]
         for c in range(nq):
             gq[c] = 0.0
         for a in range(active.shape[0]):
@@ -270,11 +194,113 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                 if k < 0:
                     break
                 g[k] += gq[c] * E[c, k]
-    if mode == 2:  # H += E^T Hq E (the couplers' own curvature is left out)
+    if big:
+        # coordinate-space Gauss-Newton (Gq) and second-order (Hq) terms, op pair by op pair: o2 on node n,
+        # o1 at or before it on n or on an ancestor of n; their common markers are those of n's subtree
+        Gq = np.zeros((nq, nq))
+        V2 = np.empty((3, 3))
+        Hq = np.zeros((nq, nq))
+        if wsum > 0.0:
+            for a in range(active.shape[0]):
+                n = active[a]
+                if S0[n] == 0.0:
+                    continue
+                s0 = S0[n]
+                for o2 in range(node_op0[n], node_op1[n]):
+                    c2 = op_coord[o2]
+                    if op_kind[o2] == OP_FIXED or c2 < 0:
+                        continue
+                    f2 = dfn[o2]
+                    rot2 = op_kind[o2] == OP_ROT
+                    b0, b1, b2 = axG[o2, 0], axG[o2, 1], axG[o2, 2]
+                    t0, t1, t2 = orgG[o2, 0], orgG[o2, 1], orgG[o2, 2]
+                    E0, E1, E2 = Ev[n, 0], Ev[n, 1], Ev[n, 2]
+                    if rot2:
+                        # moments about o2's point t: V1 = sum w (p - t), V2 = sum w (p - t)(p - t)^T
+                        v0 = S1[n, 0] - s0 * t0
+                        v1 = S1[n, 1] - s0 * t1
+                        v2 = S1[n, 2] - s0 * t2
+                        for r in range(3):
+                            tr_ = orgG[o2, r]
+                            for c in range(3):
+                                V2[r, c] = S2[n, r, c] - S1[n, r] * orgG[o2, c] - tr_ * S1[n, c] + s0 * tr_ * orgG[o2, c]
+                        trV = V2[0, 0] + V2[1, 1] + V2[2, 2]
+                        # GN with a rotation o1 (a, r), d = t - r: sum (a x (v + d)) . (b x v) = a . (K b + d x (b x V1)),
+                        # K = tr(V2) I - V2; with a translation o1 (a): a . (b x V1)
+                        kb0 = trV * b0 - (V2[0, 0] * b0 + V2[0, 1] * b1 + V2[0, 2] * b2)
+                        kb1 = trV * b1 - (V2[1, 0] * b0 + V2[1, 1] * b1 + V2[1, 2] * b2)
+                        kb2 = trV * b2 - (V2[2, 0] * b0 + V2[2, 1] * b1 + V2[2, 2] * b2)
+                        bv0 = b1 * v2 - b2 * v1
+                        bv1 = b2 * v0 - b0 * v2
+                        bv2 = b0 * v1 - b1 * v0
+                        # second order with a rotation o1 (a): e . (a x (b x (p - t))) = a . (M^T b - (b.Ev) t - (tr M - Ev.t) b)
+                        bE = b0 * E0 + b1 * E1 + b2 * E2
+                        trM = Mm[n, 0, 0] + Mm[n, 1, 1] + Mm[n, 2, 2]
+                        Et = E0 * t0 + E1 * t1 + E2 * t2
+                        sv0 = Mm[n, 0, 0] * b0 + Mm[n, 1, 0] * b1 + Mm[n, 2, 0] * b2 - bE * t0 - (trM - Et) * b0
+                        sv1 = Mm[n, 0, 1] * b0 + Mm[n, 1, 1] * b1 + Mm[n, 2, 1] * b2 - bE * t1 - (trM - Et) * b1
+                        sv2 = Mm[n, 0, 2] * b0 + Mm[n, 1, 2] * b1 + Mm[n, 2, 2] * b2 - bE * t2 - (trM - Et) * b2
+                    else:
+                        # GN with a rotation o1 (a, r): (a x (S1 - s0 r)) . b = a . (S1 x b - s0 r x b); with a
+                        # translation: s0 a . b. Second order with a rotation o1: e . (a x b) = a . (b x Ev)
+                        kb0 = S1[n, 1] * b2 - S1[n, 2] * b1
+                        kb1 = S1[n, 2] * b0 - S1[n, 0] * b2
+                        kb2 = S1[n, 0] * b1 - S1[n, 1] * b0
+                        bv0 = bv1 = bv2 = 0.0
+                        sv0 = b1 * E2 - b2 * E1
+                        sv1 = b2 * E0 - b0 * E2
+                        sv2 = b0 * E1 - b1 * E0
+                    if ddfn[o2] != 0.0:  # f'' e . d p/d theta, as the gradient
+                        if rot2:
+                            tx = Cv[n, 0] - (t1 * E2 - t2 * E1)
+                            ty = Cv[n, 1] - (t2 * E0 - t0 * E2)
+                            tz = Cv[n, 2] - (t0 * E1 - t1 * E0)
+                            Hq[c2, c2] += ddfn[o2] * (b0 * tx + b1 * ty + b2 * tz)
+                        else:
+                            Hq[c2, c2] += ddfn[o2] * (b0 * E0 + b1 * E1 + b2 * E2)
+                    m = n
+                    last = o2 + 1
+                    while m >= 0:
+                        for o1 in range(node_op0[m], last):
+                            c1 = op_coord[o1]
+                            k1 = op_kind[o1]
+                            if k1 == OP_FIXED or c1 < 0:
+                                continue
+                            a0, a1, a2 = axG[o1, 0], axG[o1, 1], axG[o1, 2]
+                            if k1 == OP_ROT:
+                                so = a0 * sv0 + a1 * sv1 + a2 * sv2
+                                if rot2:
+                                    d0 = t0 - orgG[o1, 0]
+                                    d1 = t1 - orgG[o1, 1]
+                                    d2 = t2 - orgG[o1, 2]
+                                    gn = (a0 * (kb0 + d1 * bv2 - d2 * bv1) + a1 * (kb1 + d2 * bv0 - d0 * bv2)
+                                          + a2 * (kb2 + d0 * bv1 - d1 * bv0))
+                                else:
+                                    r0, r1, r2 = orgG[o1, 0], orgG[o1, 1], orgG[o1, 2]
+                                    gn = (a0 * (kb0 - s0 * (r1 * b2 - r2 * b1)) + a1 * (kb1 - s0 * (r2 * b0 - r0 * b2))
+                                          + a2 * (kb2 - s0 * (r0 * b1 - r1 * b0)))
+                            else:
+                                so = 0.0
+                                if rot2:
+                                    gn = a0 * bv0 + a1 * bv1 + a2 * bv2
+                                else:
+                                    gn = s0 * (a0 * b0 + a1 * b1 + a2 * b2)
+                            ff = dfn[o1] * f2
+                            Gq[c1, c2] += ff * gn
+                            Hq[c1, c2] += ff * so
+                            if o1 != o2:
+                                Gq[c2, c1] += ff * gn
+                                Hq[c2, c1] += ff * so
+                        m = node_parent[m]
+                        if m >= 0:
+                            last = node_op1[m]
+        # H += E^T Gq E, H2 = E^T Hq E (the couplers' own curvature is left out)
+        H2 = np.zeros((nf, nf))
         for c1 in range(nq):
             for c2 in range(nq):
-                h = Hq[c1, c2]
-                if h == 0.0:
+                h = Gq[c1, c2]
+                h2 = Hq[c1, c2]
+                if h == 0.0 and h2 == 0.0:
                     continue
                 for z1 in range(coord_nz.shape[1]):
                     k = coord_nz[c1, z1]
@@ -285,7 +311,9 @@ def evaluate(q, free, obs, valid, w, mk_node, mk_loc, mk_ops, mk_cols, coord_nz,
                         if l < 0:
                             break
                         if l >= k:
-                            H2[k, l] += E[c1, k] * h * E[c2, l]
+                            ee = E[c1, k] * E[c2, l]
+                            H[k, l] += ee * h
+                            H2[k, l] += ee * h2
     # coordinate tasks: v_j (q_j - t_j)^2 / 2
     for j in range(qt_coord.shape[0]):
         c = qt_coord[j]
@@ -329,7 +357,8 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
     where they are (undetermined on this frame); ``lagged``: q is a warm start (the Hessian is refreshed every
     third step only). ``H_keep`` (nf, nf), ``D_keep`` (nf,): the last Hessian and its damping scale, left there
     on return; ``reuse``: start from them (the previous frame's, at a nearby pose, same markers) instead of a
-    fresh Hessian (the steps are chord Newton steps on the exact gradient: the same minimum).
+    fresh Hessian (the steps are chord Newton steps on the exact gradient: the same minimum). Without
+    ``lagged`` every step is a Newton step, but one after a step below CHORD_BELOW reuses the Hessian.
     Returns (cost, iterations)."""
     nf = free.shape[0]
     nq = q.shape[0]
@@ -386,7 +415,12 @@ def solve_frame(q, free, lb, ub, hold, obs, valid, w, mk_node, mk_loc, mk_ops, m
         # derivatives at the trial point only when another step will follow it: none after a step below tol;
         # on a warm start the Hessian of the frame's start serves the next steps (chord Newton, refreshed every
         # third step); a cold start takes a fresh one each step
-        mode = 0 if step < tol else (2 if (not lagged or fresh >= 2) else 1)
+        if step < tol:
+            mode = 0
+        elif lagged:
+            mode = 2 if fresh >= 2 else 1
+        else:  # Newton; after a step below CHORD_BELOW the Hessian has barely moved: a chord step follows
+            mode = 1 if (step < CHORD_BELOW and fresh < 2) else 2
         cn, _ = evaluate(q, free, obs, valid, w, *args, gn, Hn, Dn, errn, locn, mode)
         if cn <= cost:
             dec = cost - cn
@@ -434,22 +468,19 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                    it_out):
     """Frames in order, each warm-started from the previous solution (OpenSim's Assembler.track), extrapolated
     from the frames before it (quadratic through three, linear through two: fewer iterations, the same
-    minimum); held coordinates stay."""
+    minimum); held coordinates stay. Each frame takes Newton steps on a fresh Hessian (a second-order
+    evaluation costs about two gradient-only ones since it is summed per subtree: cheaper than the chord
+    steps on the previous frame's Hessian, which converge linearly)."""
     q = q0.copy()
     nf = free.shape[0]
     H_keep = np.zeros((nf, nf))
     D_keep = np.zeros(nf)
     # run: frames just before i solved with every coordinate determined. Only those may be extrapolated
-    # from or lend their Hessian: a frame whose markers were missing holds a stale pose, and extrapolating
+    # from: a frame whose markers were missing holds a stale pose, and extrapolating
     # from it into the first solved frame after it throws the start far away (found cold: two blank
     # leading frames made every later frame diverge)
     run = 0
     for i in range(obs_all.shape[0]):
-        same = run >= 2
-        for j in range(valid_all.shape[1] if same else 0):
-            if valid_all[i, j] != valid_all[i - 1, j]:
-                same = False
-                break
         if run >= 3:
             for k in range(free.shape[0]):
                 if not hold_all[i, k]:
@@ -465,7 +496,7 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                             qt_coord, qt_value_all[i], qt_w, pen_w, active, node_parent, node_op0, node_op1,
                             op_kind, op_axis, op_R, op_p, op_coord, op_fn, fn_bp0, fn_nbp, fn_bp, fn_row0,
                             fn_coefs, fn_orig, cp_dep, cp_ind, cp_fn, cp_scale, pen_dep, pen_ind, pen_fn,
-                            pen_scale, max_iter, tol, run >= 2, err_out[i], loc_out[i], H_keep, D_keep, same)
+                            pen_scale, max_iter, tol, False, err_out[i], loc_out[i], H_keep, D_keep, False)
         for k in range(q.shape[0]):
             q_out[i, k] = q[k]
         run += 1
@@ -475,3 +506,30 @@ def solve_sequence(q0, free, lb, ub, hold_all, obs_all, valid_all, w, mk_node, m
                 break
         cost_out[i] = c
         it_out[i] = it
+
+
+@njit(cache=True)
+def data_size(P, present, rows):
+    """Median distance [data units] of the markers present from their frame's centre, over frames ``rows``
+    of P (N, M, 3), present (N, M) (the unit check's size of the data); NaN if none is present."""
+    M = P.shape[1]
+    d = np.empty(rows.shape[0] * M)
+    k = 0
+    c = np.empty(3)
+    for i in rows:
+        n = 0
+        c[0] = c[1] = c[2] = 0.0
+        for j in range(M):
+            if present[i, j]:
+                n += 1
+                for r in range(3):
+                    c[r] += P[i, j, r]
+        if n == 0:
+            continue
+        for r in range(3):
+            c[r] /= n
+        for j in range(M):
+            if present[i, j]:
+                d[k] = np.sqrt((P[i, j, 0] - c[0]) ** 2 + (P[i, j, 1] - c[1]) ** 2 + (P[i, j, 2] - c[2]) ** 2)
+                k += 1
+    return np.median(d[:k]) if k else np.nan

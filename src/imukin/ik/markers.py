@@ -182,8 +182,11 @@ def _marker_array(positions_m, n_markers: int) -> tuple[np.ndarray, np.ndarray]:
     p = np.asarray(positions_m, dtype=float)
     if p.ndim != 3 or p.shape[1:] != (n_markers, 3):
         raise InputError(f"marker positions must be (N, {n_markers}, 3) [m], got {p.shape}")
-    valid = np.all(np.isfinite(p), axis=2)
-    return np.ascontiguousarray(np.where(valid[..., None], p, 0.0)), valid
+    f = np.isfinite(p)
+    valid = f[..., 0] & f[..., 1] & f[..., 2]  # (faster than .all(axis=2) over an axis of 3)
+    out = np.array(p, order="C")
+    out[~valid] = 0.0
+    return out, valid
 
 
 class MarkerIK:
@@ -433,16 +436,10 @@ class MarkerIK:
         P = np.asarray(positions_m, float)
         if P.size == 0 or not present.any():
             return
-        rows = np.linspace(0, P.shape[0] - 1, min(P.shape[0], 50)).astype(int)  # a sample of frames is enough
-        P, present = P[rows], present[rows]
-        n = present.sum(axis=1)
-        rows = n > 0
-        if not rows.any():
+        rows = np.linspace(0, P.shape[0] - 1, min(P.shape[0], 50)).astype(np.int64)  # a sample of frames is enough
+        data_size = mk.data_size(np.ascontiguousarray(P), np.ascontiguousarray(present, dtype=np.bool_), rows)
+        if not np.isfinite(data_size):  # no marker on the sampled frames
             return
-        P, present, n = P[rows], present[rows], n[rows]
-        X = np.where(present[..., None], P, 0.0)
-        centre = X.sum(axis=1) / n[:, None]  # per frame, over the markers present
-        data_size = float(np.median(np.linalg.norm(X - centre[:, None], axis=2)[present]))
         key = ("size", tuple(tracked))
         if key not in self._jac_cache:
             Pm = self.model.marker_positions(self.q_start[None], tracked)[0]
