@@ -260,6 +260,9 @@ def test_placer_solve_is_opensims_step_for_step(tmp_path, opensim, monkeypatch):
     import imukin.ik.marker_assembler as ma
     from imukin.calibration.scale import run_scale_setup
     log = tmp_path / "opensim.log"
+    # OpenSim opens its default opensim.log sink at its first message and then refuses a second file sink:
+    # drop it first, or the test depends on whether another test ran OpenSim before
+    opensim.Logger.removeFileSink()
     opensim.Logger.addFileSink(str(log))
     opensim.Logger.setLevelString("debug")
     try:
