@@ -58,7 +58,7 @@ from imukin.apps.runrecord import MANIFEST, Stage, run_stages
 from imukin.errors import ConfigError, InputError
 from imukin.rotation import check_angle_unit
 
-__all__ = ["SCHEMA", "MANIFEST", "load_config", "run_config"]
+__all__ = ["SCHEMA", "MANIFEST", "check_config", "load_config", "run_config"]
 
 SCHEMA = {
     "trial": {"model": str, "orientations": str, "mapping": str, "rate_hz": (int, float)},
@@ -104,6 +104,14 @@ def load_config(path) -> dict:
         raise ConfigError(f"not valid TOML ({exc})", path=path, line=int(m.group(1)) if m else None) from None
     except RecursionError:
         raise ConfigError("not valid TOML (arrays or tables nested too deep)", path=path) from None
+    return check_config(cfg, path)
+
+
+def check_config(cfg: dict, path) -> dict:
+    """Check a parsed ``imukin run`` configuration (sections, keys, types, ranges, required keys) as
+    :func:`load_config` does; errors name ``path``. Returns ``cfg`` with ``_base`` (``path``'s folder) set.
+    ``imukin batch`` checks each trial of a study through it."""
+    path = Path(path)
     for sec, body in cfg.items():
         if sec not in SCHEMA:
             raise ConfigError(f"unknown section [{sec}]", path=path, hint=f"sections: {', '.join(SCHEMA)}")

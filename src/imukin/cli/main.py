@@ -520,6 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--overwrite", action="store_true", help=_OVERWRITE)
     c.set_defaults(func=cmd_simulate)
 
+    from imukin.cli.batch import add_parser as add_batch_parser
+    add_batch_parser(sub, _OVERWRITE)
     from imukin.cli.markers import add_parser as add_markers_parser
     add_markers_parser(sub, _OVERWRITE, _JSON)
     from imukin.cli.live import add_parser as add_live_parser
