@@ -324,11 +324,11 @@ def _job_settings(job: Job) -> dict:
 
 
 def _inputs(job: Job, calibrated: str | None) -> dict:
-    paths = [Path(job.data)] + ([Path(job.model)] if job.kind == "calibration" else [Path(calibrated)])
-    mp = _mapping_in(Path(job.data))
-    if mp is not None:
-        paths.append(mp)   # inside the folder, hashed with it; named for the record
-    return {str(p.resolve()): file_digest(p) for p in dict.fromkeys(paths)}
+    """{role: SHA-256} of what the job reads (by role, not path: a study or output folder moved keeps its records)."""
+    roles = {"recording": Path(job.data)}
+    roles["model" if job.kind == "calibration" else "calibrated model"] = Path(
+        job.model if job.kind == "calibration" else calibrated)
+    return {role: file_digest(p) for role, p in roles.items()}   # a mapping XML inside the folder is hashed with it
 
 
 def _record_path(job: Job) -> Path:
@@ -353,7 +353,7 @@ def why_redo(job: Job, calibrated: str | None) -> tuple[str | None, dict | None]
     if job.kind == "trial" and calibrated is None:
         return "calibration redone", rec
     inputs = _inputs(job, calibrated)
-    changed = [Path(p).name for p in inputs if rec.get("inputs", {}).get(p) != inputs[p]]
+    changed = [p for p in inputs if rec.get("inputs", {}).get(p) != inputs[p]]
     if changed or set(inputs) != set(rec.get("inputs", {})):
         return f"input changed ({', '.join(changed) or 'other files'}), redone", rec
     if rec.get("settings") != settings_digest(_job_settings(job)):
@@ -480,7 +480,10 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
     try:
         why, rec = why_redo(job, calibrated)
         if why is None:
-            return {**row, **rec["row"], "status": "skipped", "why": "unchanged since " + rec.get("finished", "?")}
+            row.update(rec["row"], status="skipped", why="unchanged since " + rec.get("finished", "?"))
+            if "calibrated" in row:
+                row["calibrated"] = str(odir / row["calibrated"])
+            return row
         row["why"] = why
         odir.mkdir(parents=True, exist_ok=True)
         _clean_temporaries(odir)
@@ -501,8 +504,8 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
                    if p.is_file() and not p.name.startswith(".") and p.name != TRIAL_RECORD}
         atomic_write_text(_record_path(job), json.dumps(
             {**base, "status": "done", "outputs": outputs, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
-             "row": {k: row[k] for k in ("frames", "duration_s", "residual_deg", "warnings", "calibrated")
-                     if k in row}}, indent=1) + "\n", overwrite=True)
+             "row": {**{k: row[k] for k in ("frames", "duration_s", "residual_deg", "warnings")},
+                     **({"calibrated": Path(row["calibrated"]).name} if "calibrated" in row else {})}}, indent=1) + "\n", overwrite=True)
         return row
     except ImukinError as exc:
         row["error"] = str(exc)
@@ -601,27 +604,30 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
         else:
             to_run.append((cal, None, trials))
     progress("trials", "", len(rows), total)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(rec_path, json.dumps({"version": _RECORD_VERSION, "study": str(Path(study_path).resolve()),
-                                            "subjects": [s.name for s in study.subjects],
-                                            "started": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=1) + "\n",
-                      overwrite=True)
-    add_interruption_hint(f"rerun `imukin batch {study_path} -o {output}` to resume: finished trials are kept "
-                          "and skipped")
     lines = []
-    if to_run:
+    client = cluster = None
+    if to_run:   # connected before anything is written: an unreachable scheduler leaves no trace
         client, cluster = _connect(scheduler, workers)
-        try:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(rec_path, json.dumps({"version": _RECORD_VERSION, "study": str(Path(study_path).resolve()),
+                                                "subjects": [s.name for s in study.subjects],
+                                                "started": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=1) + "\n",
+                          overwrite=True)
+        add_interruption_hint(f"rerun `imukin batch {study_path} -o {output}` to resume: finished trials are kept "
+                              "and skipped")
+        if client is not None:
             lines.append(f"{sum(1 + len(t) if c is None else len(t) for _, c, t in to_run)} job(s) on "
                          f"{len(client.scheduler_info(n_workers=-1)['workers'])} Dask worker(s)"
                          + (f" at {scheduler}" if scheduler else " (local cluster)"))
             client.subscribe_topic(_EVENTS, lambda ev: progress(ev[1]["phase"], ev[1]["key"], ev[1]["done"],
                                                                 ev[1]["total"]))
             _submit_and_wait(client, to_run, rows, progress, total)
-        finally:
+    finally:
+        if client is not None:
             client.close()
-            if cluster is not None:
-                cluster.close()
+        if cluster is not None:
+            cluster.close()
     ordered = [rows[j.key] for cal, trials in plan for j in (cal, *trials) if j.key in rows]
     result = BatchResult(ordered)
     result.outputs += _write_tables(out, ordered)

@@ -25,7 +25,8 @@ __all__ = ["write_synthetic_study"]
 
 
 def write_synthetic_study(root, n_subjects: int = 2, n_trials: int = 2, *, walk_s: float = 4.0, static_s: float = 2.0,
-                          rate_hz: float = 100.0, noise: str = "mems-industrial", seed: int = 0) -> Path:
+                          rate_hz: float = 100.0, noise: str = "mems-industrial", seed: int = 0,
+                          refine_heading: bool = True) -> Path:
     """Write the study into ``root`` (created) with its ``study.toml``; returns ``root``."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
@@ -57,7 +58,8 @@ def write_synthetic_study(root, n_subjects: int = 2, n_trials: int = 2, *, walk_
             write_xsens(sim.measured, sdir / "motion" / stem, trial_prefix=f"MT_{stem}", overwrite=True)
     toml = (f'[study]\nname = "synthetic"\ncalibration = "static"\n\n'
             f'[calibration]\nbase_imu = "pelvis_imu"\nbase_heading = "{base_heading}"\n'
-            f'sensor_to_opensim_deg = [-90, 0, 0]\nstatic_window_s = [0.0, {static_s * 0.8:g}]\n\n'
+            f'sensor_to_opensim_deg = [-90, 0, 0]\nstatic_window_s = [0.0, {static_s * 0.8:g}]\n'
+            f'refine_heading = {str(refine_heading).lower()}\n\n'
             f'[fusion]\nmethod = "vqf"\n')
     atomic_write_text(root / "study.toml", toml, overwrite=True)
     return root

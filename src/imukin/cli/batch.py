@@ -85,7 +85,7 @@ class _BatchProgress:
 
     def _line(self) -> None:
         now = time.perf_counter()
-        if now - self._last < self.every_s and self.done < self.total:
+        if now - self.t0 < 1.0 or (now - self._last < self.every_s and self.done < self.total):
             return
         self._last = now
         what = f"{self.done}/{self.total} trials"

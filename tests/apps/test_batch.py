@@ -1,0 +1,250 @@
+"""imukin batch: a small synthetic study (2 subjects x 2 short trials, raw Xsens exports) on a local Dask
+cluster: the angles against the simulator's truth, reruns (skip / redo), a failing trial, a killed worker,
+Ctrl-C of the CLI, and bad studies (all problems listed, nothing run)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from imukin.apps.batch import STUDY_RECORD, TRIAL_RECORD, load_study, run_batch, task_of
+from imukin.apps.batch_synth import write_synthetic_study
+from imukin.cli.main import is_progress_line
+from imukin.errors import ConfigError
+from imukin.io import read_mot
+
+ROOT = Path(__file__).resolve().parents[2]
+JOINTS = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l", "ankle_angle_l")
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    # refine_heading off: the heading refinement is the slow part of a calibration and not batch's business
+    return write_synthetic_study(tmp_path_factory.mktemp("study") / "s", n_subjects=2, n_trials=2, walk_s=3.0,
+                                 refine_heading=False)
+
+
+@pytest.fixture(scope="module")
+def first_run(study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out") / "o"
+    return out, run_batch(study, out, workers=2)
+
+
+def _table(out: Path) -> dict[tuple[str, str], dict]:
+    with open(out / "study.csv") as fh:
+        return {(r["subject"], r["trial"]): r for r in csv.DictReader(fh)}
+
+
+def _no_temporaries(out: Path):
+    left = [p for p in out.rglob(".*") if p.is_file()]
+    assert not left, left
+
+
+def test_every_trial_runs_and_matches_the_truth(study, first_run):
+    out, res = first_run
+    assert [r["status"] for r in res.rows] == ["done"] * 6, res.lines
+    tab = _table(out)
+    assert len(tab) == 6
+    for sub in ("sub-01", "sub-02"):
+        for trial in ("walk_run-01", "walk_run-02"):
+            truth = read_mot(study / sub / "truth" / f"{trial}.mot")
+            est = read_mot(out / sub / trial / f"ik_{trial}.mot")
+            row = tab[(sub, trial)]
+            assert int(row["frames"]) == len(truth.time_s)
+            assert float(row["duration_s"]) == pytest.approx(truth.time_s[-1] - truth.time_s[0], abs=1e-6)
+            # the IK residual of the table is the errors file's mean per-frame RMS over the sensors
+            err = read_mot(out / sub / trial / f"ik_{trial}_orientationErrors.sto")
+            e = np.degrees(err.values) if not err.in_degrees else err.values
+            assert float(row["mean_ik_residual_deg"]) == pytest.approx(np.mean(np.sqrt(np.mean(e**2, axis=1))),
+                                                                       rel=2e-3)
+            walk = truth.time_s >= 1.5   # after the standing start (VQF settles)
+            for j in JOINTS:
+                rmse = np.sqrt(np.mean((est.column(j)[walk] - truth.column(j)[walk]) ** 2))
+                assert rmse < 6.0, (sub, trial, j, rmse)   # docs/batch.md: the pipeline's usual few degrees
+    rec = json.loads((out / "sub-01" / "walk_run-01" / TRIAL_RECORD).read_text())
+    assert rec["status"] == "done" and set(rec["outputs"]) >= {"ik_walk_run-01.mot"}
+    assert all(len(v) == 64 for v in rec["inputs"].values())
+    _no_temporaries(out)
+
+
+def test_cohort_is_mean_and_sd_across_subjects(first_run):
+    out, _ = first_run
+    assert task_of("walk_run-01") == "walk" and task_of("walk02") == "walk" and task_of("static") == "static"
+    with open(out / "cohort_walk.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 101
+    # independent recomputation from the .mot files: per subject the mean of its trials on 0-100 %
+    u = np.linspace(0, 1, 101)
+    subj = []
+    for sub in ("sub-01", "sub-02"):
+        curves = []
+        for t in ("walk_run-01", "walk_run-02"):
+            m = read_mot(out / sub / t / f"ik_{t}.mot")
+            s = (m.time_s - m.time_s[0]) / (m.time_s[-1] - m.time_s[0])
+            curves.append(np.interp(u, s, m.column("knee_angle_r")))
+        subj.append(np.mean(curves, axis=0))
+    got_mean = np.array([float(r["knee_angle_r_mean"]) for r in rows])
+    got_sd = np.array([float(r["knee_angle_r_sd"]) for r in rows])
+    np.testing.assert_allclose(got_mean, np.mean(subj, axis=0), atol=1e-4)
+    np.testing.assert_allclose(got_sd, np.std(subj, axis=0, ddof=1), atol=1e-4)
+    png = (out / "cohort_walk.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def test_rerun_skips_unchanged_redoes_changed_and_reports_a_failure(study, first_run, tmp_path):
+    out0, _ = first_run
+    out = tmp_path / "o"
+    shutil.copytree(out0, out)
+    s2 = tmp_path / "s"
+    shutil.copytree(study, s2)
+    again = run_batch(s2, out, workers=2)   # nothing changed: no cluster is even started
+    assert {r["status"] for r in again.rows} == {"skipped"}
+    assert not any("Dask worker" in s for s in again.lines)
+    # a deleted output is redone; a changed [ik] setting redoes every trial but not the calibrations;
+    # a broken recording fails alone, with its error in the table
+    (out / "sub-02" / "walk_run-02" / "ik_walk_run-02.mot").unlink()
+    toml = s2 / "study.toml"
+    toml.write_text(toml.read_text() + "\n[ik]\ntime_s = [0.0, 2.5]\n")
+    bad = next((s2 / "sub-01" / "motion" / "sub-01_task-walk_run-01").glob("*_00B50001.txt"))
+    bad.write_text(bad.read_text()[:300])
+    res = run_batch(s2, out, workers=2)
+    st = {(r["subject"], r["trial"]): r for r in res.rows}
+    assert st[("sub-01", "calibration")]["status"] == "skipped"
+    assert st[("sub-02", "calibration")]["status"] == "skipped"
+    assert st[("sub-01", "walk_run-01")]["status"] == "failed"
+    assert "00B50001" in st[("sub-01", "walk_run-01")]["error"] or "sub-01_task-walk_run-01" in \
+        st[("sub-01", "walk_run-01")]["error"]
+    for k in (("sub-01", "walk_run-02"), ("sub-02", "walk_run-01"), ("sub-02", "walk_run-02")):
+        assert st[k]["status"] == "done", st[k]
+        assert st[k]["why"] in ("settings changed, redone", "output missing (ik_walk_run-02.mot), redone")
+        assert read_mot(out / k[0] / k[1] / f"ik_{k[1]}.mot").time_s[-1] <= 2.5 + 1e-9
+    tab = _table(out)
+    assert tab[("sub-01", "walk_run-01")]["status"] == "failed" and tab[("sub-01", "walk_run-01")]["error"]
+    assert any(s.startswith("failed: sub-01/walk_run-01: ") for s in res.lines)
+    _no_temporaries(out)
+
+
+def test_a_killed_worker_loses_nothing(study, tmp_path):
+    import psutil
+    out = tmp_path / "o"
+    killed = []
+
+    def progress(event, key, done, total):
+        # once a trial is under way, SIGKILL a worker process (children of this process: the local cluster)
+        if event != "trials" and key.endswith("walk_run-01") and not killed:
+            kids = [p for p in psutil.Process().children(recursive=True) if "python" in p.name().lower()]
+            workers = [p for p in kids if any("distributed" in c or "multiprocessing" in c for c in p.cmdline())]
+            if workers:
+                workers[-1].send_signal(signal.SIGKILL)
+                killed.append(workers[-1].pid)
+    res = run_batch(study, out, workers=2, progress=progress)
+    assert killed, "no worker was killed: the test did not test anything"
+    assert [r["status"] for r in res.rows] == ["done"] * 6, res.lines
+    for r in res.rows:
+        rec = json.loads((out / r["subject"] / r["trial"] / TRIAL_RECORD).read_text())
+        assert rec["status"] == "done"
+        for name in rec["outputs"]:
+            assert (out / r["subject"] / r["trial"] / name).stat().st_size > 0
+    _no_temporaries(out)
+
+
+def test_ctrl_c_of_the_cli_then_resume(study, tmp_path):
+    out = tmp_path / "o"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    proc = subprocess.Popen([sys.executable, "-m", "imukin.cli.main", "batch", str(study), "-o", str(out),
+                             "--workers", "1"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 300:   # wait for the first finished job, then Ctrl-C
+        recs = [json.loads(p.read_text()) for p in out.glob(f"*/*/{TRIAL_RECORD}")] if out.exists() else []
+        if any(r.get("status") == "done" for r in recs) or proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    assert "interrupted (SIGINT)" in err and "rerun `imukin batch" in err
+    assert "Traceback" not in err
+    _no_temporaries(out)
+    done_before = {p.parent.name + "/" + p.parent.parent.name for p in out.glob(f"*/*/{TRIAL_RECORD}")
+                   if json.loads(p.read_text())["status"] == "done"}
+    assert done_before
+    res = run_batch(study, out, workers=2)
+    assert all(r["status"] in ("done", "skipped") for r in res.rows), res.lines
+    skipped = {r["trial"] + "/" + r["subject"] for r in res.rows if r["status"] == "skipped"}
+    assert done_before <= skipped
+    _no_temporaries(out)
+
+
+def test_bad_study_lists_every_problem_before_running(study, tmp_path):
+    toml = tmp_path / "bad.toml"
+    toml.write_text(f"""
+[study]
+model = "{study}/sub-01/sub-01_model.osim"
+calibration = "static"
+colour = "red"
+
+[fusion]
+method = "vqf"
+cutoff_hz = -5
+
+[subjects.S1]
+trials = {{ static = "{study}/sub-01/motion/sub-01_task-static", walk = "nowhere/walk.sto" }}
+
+[subjects.S2]
+model = "missing.osim"
+calibration = "stand"
+trials = {{ walk = "{study}/sub-02/motion/sub-02_task-walk_run-01" }}
+""")
+    out = tmp_path / "o"
+    with pytest.raises(ConfigError) as ei:
+        run_batch(toml, out)
+    msg = str(ei.value)
+    assert "5 problem(s)" in msg, msg
+    for what in ("unknown key 'colour'", "cutoff_hz = -5", "nowhere/walk.sto", "missing.osim", "'stand'"):
+        assert what in msg, (what, msg)
+    assert not out.exists()
+
+
+def test_tree_discovery_names_stray_files(study, tmp_path):
+    s2 = tmp_path / "s"
+    shutil.copytree(study, s2)
+    (s2 / "sub-01" / "motion" / "walking.sto").write_text("x")
+    shutil.rmtree(s2 / "sub-02" / "motion")
+    (s2 / "sub-02" / "motion").mkdir()
+    with pytest.raises(ConfigError) as ei:
+        load_study(s2)
+    assert "walking.sto: not named sub-01" in str(ei.value)
+    assert "sub-02: no recordings found" in str(ei.value)
+
+
+def test_unreachable_scheduler_starts_nothing(study, tmp_path):
+    out = tmp_path / "o"
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "imukin.cli.main", "batch", str(study), "-o", str(out),
+                        "--scheduler", "tcp://127.0.0.1:9"], env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = [s for s in p.stderr.splitlines() if not is_progress_line(s)]
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith("imukin: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9"), p.stderr
+    assert not out.exists()
+    assert time.monotonic() - t0 < 60
+
+
+def test_foreign_output_folder_is_refused(study, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match=STUDY_RECORD):
+        run_batch(study, out)
+    assert (out / "notes.txt").read_text() == "mine"
