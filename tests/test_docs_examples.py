@@ -93,9 +93,18 @@ def test_readme_example_writes_the_motion_and_names_sensors_by_model_frame(examp
 @pytest.mark.parametrize("block", blocks("toml"), ids=_id)
 def test_toml_block_is_a_valid_config(block, tmp_path):
     from imukin.config import load_config
+    from imukin.errors import ConfigError
     cfg = tmp_path / "run.toml"
     cfg.write_text(block[3])
-    load_config(cfg)   # unknown sections/keys or bad values raise ConfigError
+    if "[study]" not in block[3]:
+        load_config(cfg)   # unknown sections/keys or bad values raise ConfigError
+        return
+    # an `imukin batch` study (docs/batch.md): its files are not here, so the only problems may be missing files
+    from imukin.apps.batch import load_study
+    with pytest.raises(ConfigError) as ei:
+        load_study(cfg)
+    problems = str(ei.value).split("\n  - ")[1:]
+    assert problems and all("not found" in p or "neither one of its trials" in p for p in problems), problems
 
 
 def _cli_lines():

@@ -77,6 +77,32 @@ def test_every_trial_runs_and_matches_the_truth(study, first_run):
     _no_temporaries(out)
 
 
+def test_batch_equals_imukin_run_on_the_same_recording(study, first_run, tmp_path):
+    """The calibration job gives the calibration `imukin run` gives on the calibration recording (its raw
+    Xsens folder read through its mapping and fused), and an IK job the angles of `imukin ik` on it."""
+    from imukin.config import run_config
+    from imukin.model.writer import read_calibration_record
+    from imukin.workflow import native_ik
+    out, _ = first_run
+    static = study / "sub-01" / "motion" / "sub-01_task-static"
+    cal = study.joinpath("study.toml").read_text().split("[calibration]")[1].split("[fusion]")[0]
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(f'[trial]\nmodel = "{study}/sub-01/sub-01_model.osim"\norientations = "{static}"\n'
+                   f'mapping = "{next(static.glob("*mappings.xml"))}"\n\n[calibration]{cal}[fusion]\nmethod = "vqf"\n\n'
+                   f'[output]\ndir = "{tmp_path / "run"}"\n')
+    run_config(cfg)
+    ours = read_calibration_record(out / "sub-01" / "calibration" / "sub-01_model_calibrated.osim")
+    theirs = read_calibration_record(tmp_path / "run" / "sub-01_model_calibrated.osim")
+    np.testing.assert_allclose(ours["R_world_to_ground"], theirs["R_world_to_ground"], atol=1e-12)
+    assert ours["heading_rad"] == pytest.approx(theirs["heading_rad"], abs=1e-12)
+    trial = out / "sub-01" / "walk_run-01"
+    native_ik(tmp_path / "run" / "sub-01_model_calibrated.osim", trial / "walk_run-01_orientations.sto",
+              tmp_path / "ik.mot")
+    a, b = read_mot(trial / "ik_walk_run-01.mot"), read_mot(tmp_path / "ik.mot")
+    assert a.labels == b.labels
+    np.testing.assert_allclose(a.values, b.values, atol=1e-6)
+
+
 def test_cohort_is_mean_and_sd_across_subjects(first_run):
     out, _ = first_run
     assert task_of("walk_run-01") == "walk" and task_of("walk02") == "walk" and task_of("static") == "static"

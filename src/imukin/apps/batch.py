@@ -43,8 +43,8 @@ from imukin.config import check_config
 from imukin.errors import ConfigError, ImukinError
 from imukin.io.files import add_interruption_hint, atomic_write, atomic_write_text
 
-__all__ = ["Job", "Study", "BatchResult", "load_study", "discover_tree", "run_batch", "run_job", "STUDY_RECORD",
-           "TRIAL_RECORD", "WORKER_ENV", "task_of"]
+__all__ = ["Job", "Study", "BatchResult", "load_study", "discover_tree", "plan_jobs", "run_batch", "run_job",
+           "why_redo", "cohort_curves", "write_cohort", "STUDY_RECORD", "TRIAL_RECORD", "WORKER_ENV", "task_of"]
 
 STUDY_RECORD = "imukin-batch.json"
 TRIAL_RECORD = "imukin-batch-trial.json"
@@ -502,10 +502,11 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
         row.update(got, status="done", seconds=time.perf_counter() - t0)
         outputs = {p.name: file_digest(p) for p in sorted(odir.iterdir())
                    if p.is_file() and not p.name.startswith(".") and p.name != TRIAL_RECORD}
-        atomic_write_text(_record_path(job), json.dumps(
-            {**base, "status": "done", "outputs": outputs, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
-             "row": {**{k: row[k] for k in ("frames", "duration_s", "residual_deg", "warnings")},
-                     **({"calibrated": Path(row["calibrated"]).name} if "calibrated" in row else {})}}, indent=1) + "\n", overwrite=True)
+        kept = {**{k: row[k] for k in ("frames", "duration_s", "residual_deg", "warnings")},
+                **({"calibrated": Path(row["calibrated"]).name} if "calibrated" in row else {})}
+        done = {**base, "status": "done", "outputs": outputs, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+                "row": kept}
+        atomic_write_text(_record_path(job), json.dumps(done, indent=1) + "\n", overwrite=True)
         return row
     except ImukinError as exc:
         row["error"] = str(exc)
@@ -523,7 +524,7 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
 
 # ---------------------------------------------------------------------------------------------- the study run
 
-def _jobs(study: Study, out: Path) -> list[tuple[Job, list[Job]]]:
+def plan_jobs(study: Study, out: Path) -> list[tuple[Job, list[Job]]]:
     """(calibration job, its trial jobs) per subject."""
     plan = []
     for s in study.subjects:
@@ -555,6 +556,7 @@ def _connect(scheduler: str | None, workers: int | None):
     with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENV,
                           "distributed.admin.system-monitor.gil.enabled": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               scheduler_kwargs={"dashboard": False},
                                silence_logs=50, env=dict(WORKER_ENV))
         return Client(cluster), cluster
 
@@ -577,7 +579,7 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
     study = load_study(study_path)
     out = Path(output)
     rec_path = _study_record(study, out, overwrite)
-    plan = _jobs(study, out)
+    plan = plan_jobs(study, out)
     if overwrite:
         for cal, trials in plan:
             for j in (cal, *trials):

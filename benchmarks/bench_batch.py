@@ -1,0 +1,121 @@
+"""imukin batch: speed-up of 2 local Dask workers over 1, and batch's per-job overhead.
+
+A synthetic study (``imukin.apps.batch_synth``: simulated subjects as raw Xsens exports, VQF 9D fusion,
+static-pose calibration, exact IK) of ``--subjects`` x ``--trials`` walking trials plus one calibration
+per subject. Each configuration runs from an empty output folder (cluster start-up included: that is
+what a user waits for), ``--repeats`` times; medians are printed as a Markdown table.
+
+Overhead: the same jobs run one after another in this process without Dask (``imukin.apps.batch.run_job``,
+the workflow calls ``imukin run`` makes), against batch with 1 worker: (batch - serial) / jobs. A shell
+loop of ``imukin run`` pays a process start and imports per trial on top: one ``imukin run`` of one trial
+(calibration + IK) is timed as a subprocess for comparison.
+
+    nice .venv/bin/python benchmarks/bench_batch.py            # 10 subjects x 5 trials, 3 repeats
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from imukin.apps.batch import plan_jobs  # noqa: E402
+from imukin.apps.batch import load_study, run_batch, run_job  # noqa: E402
+from imukin.apps.batch_synth import write_synthetic_study  # noqa: E402
+
+
+def _serial(study_dir: Path, out: Path) -> float:
+    study = load_study(study_dir)
+    t = time.perf_counter()
+    for cal, trials in plan_jobs(study, out):
+        crow = run_job(cal)
+        assert crow["status"] == "done", crow
+        for j in trials:
+            r = run_job(j, crow)
+            assert r["status"] == "done", r
+    return time.perf_counter() - t
+
+
+def _run_cli(study_dir: Path, tmp: Path) -> float:
+    """One `imukin run` of one trial: the calibration recording's orientations as written by batch."""
+    s = load_study(study_dir).subjects[0]
+    cfg = tmp / "run.toml"
+    import tomllib
+    st = tomllib.loads((study_dir / "study.toml").read_text())
+    cal = st["calibration"]
+    trial = next(iter(s.trials.values()))
+    mapping = next(trial.glob("*mappings.xml"))
+    cfg.write_text(f'[trial]\nmodel = "{s.model}"\nmapping = "{mapping}"\norientations = "{trial}"\n\n'
+                   f'[calibration]\nbase_imu = "pelvis_imu"\nbase_heading = "{cal["base_heading"]}"\n'
+                   f'sensor_to_opensim_deg = [-90, 0, 0]\nstatic_window_s = [0.0, 0.8]\nrefine_heading = false\n\n'
+                   f'[fusion]\nmethod = "vqf"\n\n[output]\ndir = "{tmp / "run-out"}"\n')
+    shutil.rmtree(tmp / "run-out", ignore_errors=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    t = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "imukin.cli.main", "run", str(cfg)], env=env, capture_output=True,
+                       text=True)
+    if p.returncode:
+        raise SystemExit(f"imukin run failed: {p.stderr}")
+    return time.perf_counter() - t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subjects", type=int, default=10)
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--walk-s", type=float, default=5.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--keep", metavar="DIR", help="write the study here (and reuse it if it is there)")
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="imukin-bench-batch-"))
+    study = Path(a.keep) if a.keep else tmp / "study"
+    if not (study / "study.toml").exists():
+        t = time.perf_counter()
+        # heading refinement off: it is a per-subject cost (seconds) that would hide the per-trial scaling
+        write_synthetic_study(study, a.subjects, a.trials, walk_s=a.walk_s, refine_heading=False)
+        print(f"study written in {time.perf_counter() - t:.1f} s: {study}", file=sys.stderr)
+    n_jobs = load_study(study).n_jobs
+    _serial(study, tmp / "warm")   # compiles/loads the numba kernels once (the disk cache the workers share)
+    times: dict[str, list[float]] = {"serial": [], "w1": [], "w2": [], "cli": []}
+    for r in range(a.repeats):
+        for name, n in (("w1", 1), ("w2", 2)):
+            out = tmp / f"out-{name}-{r}"
+            t = time.perf_counter()
+            res = run_batch(study, out, workers=n)
+            times[name].append(time.perf_counter() - t)
+            assert not res.failed, res.lines
+            print(f"repeat {r + 1}: {n} worker(s) {times[name][-1]:.1f} s", file=sys.stderr)
+        times["serial"].append(_serial(study, tmp / f"serial-{r}"))
+        times["cli"].append(_run_cli(study, tmp))
+        print(f"repeat {r + 1}: serial {times['serial'][-1]:.1f} s, one imukin run {times['cli'][-1]:.1f} s",
+              file=sys.stderr)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    load = os.getloadavg()
+    print(f"\n{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} at the end; {a.subjects} subjects x {a.trials} trials of "
+          f"{a.walk_s:g} s (+1 calibration each) = {n_jobs} jobs; medians of {a.repeats}\n")
+    print("| run | median wall time [s] | per job [s] | speed-up |")
+    print("|---|---|---|---|")
+    print(f"| in-process, serial, no Dask (the workflow calls of `imukin run`) | {med['serial']:.1f} | "
+          f"{med['serial'] / n_jobs:.2f} | |")
+    print(f"| `imukin batch --workers 1` | {med['w1']:.1f} | {med['w1'] / n_jobs:.2f} | 1 |")
+    print(f"| `imukin batch --workers 2` | {med['w2']:.1f} | {med['w2'] / n_jobs:.2f} | "
+          f"{med['w1'] / med['w2']:.2f}x |")
+    print(f"| one `imukin run` process (1 trial: read, fuse, calibrate, IK) | {med['cli']:.1f} | | |")
+    print(f"\nbatch overhead per job over in-process serial: {(med['w1'] - med['serial']) / n_jobs:+.2f} s "
+          f"(cluster start-up included); all times: {times}")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
