@@ -274,3 +274,20 @@ def test_foreign_output_folder_is_refused(study, tmp_path):
     with pytest.raises(ConfigError, match=STUDY_RECORD):
         run_batch(study, out)
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_progress_lines_when_stderr_is_not_a_terminal():
+    import io
+    from imukin.cli.batch import _BatchProgress
+    buf = io.StringIO()
+    with _BatchProgress(stream=buf, every_s=0.0) as prog:
+        prog.t0 -= 2.0   # past the first second, in which nothing is printed
+        prog("trials", "", 0, 3)
+        prog("frames", "S1/walk", 100, 500)
+        prog("trials", "S1/walk", 1, 3)
+        prog("frames", "S1/walk", 500, 500)   # a late event of a finished job
+        prog("trials", "S1/run", 3, 3)
+    lines = buf.getvalue().splitlines()
+    assert all(is_progress_line(s) for s in lines), lines
+    assert lines[1].startswith("imukin batch: 0/3 jobs, running S1/walk 100/500 frames, ")
+    assert "running" not in lines[-1] and lines[-1].startswith("imukin batch: 3/3 jobs, ")

@@ -555,8 +555,8 @@ def _connect(scheduler: str | None, workers: int | None):
     n = workers or os.cpu_count() or 1
     with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENV,
                           "distributed.admin.system-monitor.gil.enabled": False}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               scheduler_kwargs={"dashboard": False},
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0",   # any free port: several studies may run at once
                                silence_logs=50, env=dict(WORKER_ENV))
         return Client(cluster), cluster
 

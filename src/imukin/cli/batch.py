@@ -35,7 +35,7 @@ def _positive(v: str) -> int:
 
 class _BatchProgress:
     """Trials (and frames of the running trials) on stderr: rich bars on a terminal, else a plain line
-    ``imukin batch: 3/50 trials, running S01/walk 1,200/3,000 frames, 12.0 s`` at most every ``every_s``."""
+    ``imukin batch: 3/60 jobs, running S01/walk 1,200/3,000 frames, 12.0 s`` at most every ``every_s``."""
 
     def __init__(self, stream=None, every_s: float = 5.0):
         self.stream = stream or sys.stderr
@@ -54,7 +54,7 @@ class _BatchProgress:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
             self._bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                                  TimeElapsedColumn(), console=Console(file=self.stream), transient=True)
-            self._trials = self._bar.add_task("trials", total=None)
+            self._trials = self._bar.add_task("jobs (calibrations + trials)", total=None)
             self._frames: dict[str, int] = {}
             self._bar.start()
         return self
@@ -88,7 +88,7 @@ class _BatchProgress:
         if now - self.t0 < 1.0 or (now - self._last < self.every_s and self.done < self.total):
             return
         self._last = now
-        what = f"{self.done}/{self.total} trials"
+        what = f"{self.done}/{self.total} jobs"
         run = [f"{k} {d:,}/{t:,} frames" if ev == "frames" and t else f"{k} {ev}"
                for k, (ev, d, t) in list(self.running.items())[:3]]
         if run:
