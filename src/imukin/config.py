@@ -58,7 +58,7 @@ from imukin.apps.runrecord import MANIFEST, Stage, run_stages
 from imukin.errors import ConfigError, InputError
 from imukin.rotation import check_angle_unit
 
-__all__ = ["SCHEMA", "MANIFEST", "check_config", "load_config", "run_config"]
+__all__ = ["SCHEMA", "MANIFEST", "calibration_kwargs", "check_config", "load_config", "run_config"]
 
 SCHEMA = {
     "trial": {"model": str, "orientations": str, "mapping": str, "rate_hz": (int, float)},
@@ -104,12 +104,13 @@ def load_config(path) -> dict:
         raise ConfigError(f"not valid TOML ({exc})", path=path, line=int(m.group(1)) if m else None) from None
     except RecursionError:
         raise ConfigError("not valid TOML (arrays or tables nested too deep)", path=path) from None
-    return check_config(cfg, path)
+    return check_config(cfg, path, text)
 
 
-def check_config(cfg: dict, path) -> dict:
+def check_config(cfg: dict, path, text: str | None = None) -> dict:
     """Check a parsed ``imukin run`` configuration (sections, keys, types, ranges, required keys) as
     :func:`load_config` does; errors name ``path``. Returns ``cfg`` with ``_base`` (``path``'s folder) set.
+    ``text``: the TOML text, for line numbers in the errors (none without it).
     ``imukin batch`` checks each trial of a study through it."""
     path = Path(path)
     for sec, body in cfg.items():
@@ -175,8 +176,10 @@ def check_config(cfg: dict, path) -> dict:
     return cfg
 
 
-def _key_line(text: str, key: str) -> int | None:
-    """1-based line of the first ``key =`` in the TOML text (for the error message)."""
+def _key_line(text: str | None, key: str) -> int | None:
+    """1-based line of the first ``key =`` in the TOML text (for the error message); None without text."""
+    if text is None:
+        return None
     for i, line in enumerate(text.splitlines(), start=1):
         if re.match(rf"\s*{re.escape(key)}\s*=", line):
             return i
@@ -232,6 +235,17 @@ def _markers_settings(mk: dict, rel):
                            fill_ends=mk.get("fill_ends", False))
 
 
+def calibration_kwargs(cal: dict, rate_hz, six_d: bool) -> dict:
+    """[calibration] as keyword arguments of :func:`imukin.workflow.native_calibrate` (``imukin run`` and
+    ``imukin batch`` calibrate alike). ``six_d``: fused without magnetometers (per-sensor heading default)."""
+    return {"base_imu": cal.get("base_imu"), "base_heading": cal.get("base_heading", "z"),
+            "sensor_to_opensim_deg": tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
+            "static_window_s": cal.get("static_window_s"), "heading": cal.get("heading", "horizontal"),
+            "refine": cal.get("refine_heading", True), "rate_hz": rate_hz,
+            "per_sensor_heading": cal.get("per_sensor_heading", six_d), "refine_mountings_mode": cal.get("refine"),
+            "refine_window_s": cal.get("refine_window_s")}
+
+
 def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
     """The IMU stages of [trial] (read, fusion, calibration, ik), the calibrated model and the .mot."""
     # lazy: the config is checked before the numba stages load
@@ -268,14 +282,9 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
         stages.append(Stage("fusion", [raw], fset, [orient], lambda: fuse_file(
             raw, orient, method=fset["method"], params=fset["params"], rate_hz=rate, cutoff_hz=fset["cutoff_hz"],
             use_mag=fset["use_mag"], overwrite=True).lines))
-    cset = {"base_imu": cal.get("base_imu"), "base_heading": cal.get("base_heading", "z"),
-            "sensor_to_opensim_deg": tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
-            "static_window_s": cal.get("static_window_s"), "heading": cal.get("heading", "horizontal"),
-            "refine": cal.get("refine_heading", True), "rate_hz": rate,
-            "per_sensor_heading": cal.get("per_sensor_heading", six_d), "refine_mountings_mode": cal.get("refine"),
-            "refine_window_s": cal.get("refine_window_s"),
-            # 6D fused here from a raw recording: its accelerometers give the headings across 3-DOF joints
-            "raw_path": str(raw) if (six_d and fu is not None and cal.get("per_sensor_heading", six_d)) else None}
+    cset = calibration_kwargs(cal, rate, six_d)
+    # 6D fused here from a raw recording: its accelerometers give the headings across 3-DOF joints
+    cset["raw_path"] = str(raw) if (six_d and fu is not None and cal.get("per_sensor_heading", six_d)) else None
 
     def do_calibrate():
         c = native_calibrate(model, orient, calibrated, overwrite=True, **cset)

@@ -39,7 +39,7 @@ from typing import Callable
 import numpy as np
 
 from imukin.apps.runrecord import file_digest, settings_digest
-from imukin.config import check_config
+from imukin.config import calibration_kwargs, check_config
 from imukin.errors import ConfigError, ImukinError
 from imukin.io.files import add_interruption_hint, atomic_write, atomic_write_text
 
@@ -439,12 +439,7 @@ def _calibrate(job: Job, odir: Path, prog: _Frames) -> dict:
     six_d = job.settings.get("fusion") is not None and not job.settings["fusion"].get("use_mag", True)
     out = odir / f"{Path(job.model).stem}_calibrated.osim"
     prog.phase("calibrating")
-    c = native_calibrate(job.model, orient, out, overwrite=True, base_imu=cal.get("base_imu"),
-                         base_heading=cal.get("base_heading", "z"),
-                         sensor_to_opensim_deg=tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
-                         static_window_s=cal.get("static_window_s"), heading=cal.get("heading", "horizontal"),
-                         refine=cal.get("refine_heading", True), rate_hz=job.rate_hz,
-                         per_sensor_heading=cal.get("per_sensor_heading", six_d))
+    c = native_calibrate(job.model, orient, out, overwrite=True, **calibration_kwargs(cal, job.rate_hz, six_d))
     lines += c.lines + (c.refinement.report_lines() if c.refinement else [])
     return {"calibrated": str(out), "lines": lines}
 
