@@ -5,6 +5,12 @@ static-pose calibration, exact IK) of ``--subjects`` x ``--trials`` walking tria
 per subject. Each configuration runs from an empty output folder (cluster start-up included: that is
 what a user waits for), ``--repeats`` times; medians are printed as a Markdown table.
 
+The machine may be shared: beside the wall-clock speed-up the CPU-time one is printed, which load from
+other processes barely moves: (CPU of the 1-worker run: the ``imukin batch`` process, scheduler included,
+plus its worker) / (CPU of the 2-worker run's ``imukin batch`` process plus its busier worker), i.e. the
+2-worker wall time on an idle machine when the batch process's own CPU does not overlap the workers'; and
+the load average before and after each run.
+
 Overhead: the same jobs run one after another in this process without Dask (``imukin.apps.batch.run_job``,
 the workflow calls ``imukin run`` makes), against batch with 1 worker: (batch - serial) / jobs. A shell
 loop of ``imukin run`` pays a process start and imports per trial on top: one ``imukin run`` of one trial
@@ -18,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
 import shutil
 import statistics
 import subprocess
@@ -32,6 +39,28 @@ sys.path.insert(0, str(ROOT / "src"))
 from imukin.apps.batch import plan_jobs  # noqa: E402
 from imukin.apps.batch import load_study, run_batch, run_job  # noqa: E402
 from imukin.apps.batch_synth import write_synthetic_study  # noqa: E402
+
+
+def _batch(study: Path, out: Path, n: int) -> dict:
+    """One ``run_batch`` with ``n`` local workers: wall [s], CPU [s] of this process and of each worker, load."""
+    load0 = os.getloadavg()[0]
+    stats: dict = {}
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
+    t = time.perf_counter()
+    res = run_batch(study, out, workers=n, stats=stats)
+    wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    assert not res.failed, res.lines
+    main_cpu = r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
+    return {"wall": wall, "main_cpu": main_cpu, "worker_cpu": sorted(stats["worker_cpu_s"].values()),
+            "load": (load0, os.getloadavg()[0])}
+
+
+def _warm(study_dir: Path, out: Path) -> None:
+    """One calibration and one trial in this process: every kernel the jobs use is in numba's disk cache."""
+    (cal, trials), *_ = plan_jobs(load_study(study_dir), out)
+    crow = run_job(cal)
+    assert run_job(trials[0], crow)["status"] == "done"
 
 
 def _serial(study_dir: Path, out: Path) -> float:
@@ -85,35 +114,41 @@ def main() -> None:
         write_synthetic_study(study, a.subjects, a.trials, walk_s=a.walk_s, refine_heading=False)
         print(f"study written in {time.perf_counter() - t:.1f} s: {study}", file=sys.stderr)
     n_jobs = load_study(study).n_jobs
-    _serial(study, tmp / "warm")   # compiles/loads the numba kernels once (the disk cache the workers share)
+    _warm(study, tmp / "warm")   # compiles the numba kernels into the disk cache once (the workers load them)
     times: dict[str, list[float]] = {"serial": [], "w1": [], "w2": [], "cli": []}
+    cpu: dict[str, list[float]] = {"w1": [], "w2": []}
+    loads = []
     for r in range(a.repeats):
         for name, n in (("w1", 1), ("w2", 2)):
-            out = tmp / f"out-{name}-{r}"
-            t = time.perf_counter()
-            res = run_batch(study, out, workers=n)
-            times[name].append(time.perf_counter() - t)
-            assert not res.failed, res.lines
-            print(f"repeat {r + 1}: {n} worker(s) {times[name][-1]:.1f} s", file=sys.stderr)
+            b = _batch(study, tmp / f"out-{name}-{r}", n)
+            times[name].append(b["wall"])
+            # total CPU (1 worker) or the critical path in CPU time (2 workers: this process + busier worker)
+            cpu[name].append(b["main_cpu"] + (sum(b["worker_cpu"]) if n == 1 else max(b["worker_cpu"])))
+            loads += b["load"]
+            print(f"repeat {r + 1}: {n} worker(s) {b['wall']:.1f} s wall; CPU: batch process {b['main_cpu']:.1f} s, "
+                  f"workers {', '.join(f'{c:.1f}' for c in b['worker_cpu'])} s; load {b['load'][0]:.1f} -> "
+                  f"{b['load'][1]:.1f}", file=sys.stderr)
         times["serial"].append(_serial(study, tmp / f"serial-{r}"))
         times["cli"].append(_run_cli(study, tmp))
         print(f"repeat {r + 1}: serial {times['serial'][-1]:.1f} s, one imukin run {times['cli'][-1]:.1f} s",
               file=sys.stderr)
     med = {k: statistics.median(v) for k, v in times.items()}
-    load = os.getloadavg()
-    print(f"\n{time.strftime('%Y-%m-%d')}, {platform.machine()}, {os.cpu_count()} cores, load average "
-          f"{load[0]:.1f}/{load[1]:.1f}/{load[2]:.1f} at the end; {a.subjects} subjects x {a.trials} trials of "
-          f"{a.walk_s:g} s (+1 calibration each) = {n_jobs} jobs; medians of {a.repeats}\n")
-    print("| run | median wall time [s] | per job [s] | speed-up |")
-    print("|---|---|---|---|")
+    mcpu = {k: statistics.median(v) for k, v in cpu.items()}
+    print(f"\n{time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{min(loads):.1f}-{max(loads):.1f} (1 min, before and after each batch run); {a.subjects} subjects x "
+          f"{a.trials} trials of {a.walk_s:g} s walking (+1 calibration each) = {n_jobs} jobs; medians of "
+          f"{a.repeats}\n")
+    print("| run | median wall time [s] | per job [s] | wall speed-up | CPU-time speed-up |")
+    print("|---|---|---|---|---|")
     print(f"| in-process, serial, no Dask (the workflow calls of `imukin run`) | {med['serial']:.1f} | "
-          f"{med['serial'] / n_jobs:.2f} | |")
-    print(f"| `imukin batch --workers 1` | {med['w1']:.1f} | {med['w1'] / n_jobs:.2f} | 1 |")
+          f"{med['serial'] / n_jobs:.2f} | | |")
+    print(f"| `imukin batch --workers 1` | {med['w1']:.1f} | {med['w1'] / n_jobs:.2f} | 1 | 1 |")
     print(f"| `imukin batch --workers 2` | {med['w2']:.1f} | {med['w2'] / n_jobs:.2f} | "
-          f"{med['w1'] / med['w2']:.2f}x |")
-    print(f"| one `imukin run` process (1 trial: read, fuse, calibrate, IK) | {med['cli']:.1f} | | |")
+          f"{med['w1'] / med['w2']:.2f}x | {mcpu['w1'] / mcpu['w2']:.2f}x |")
+    print(f"| one `imukin run` process (1 trial: read, fuse, calibrate, IK) | {med['cli']:.1f} | | | |")
     print(f"\nbatch overhead per job over in-process serial: {(med['w1'] - med['serial']) / n_jobs:+.2f} s "
-          f"(cluster start-up included); all times: {times}")
+          f"(cluster start-up included); all wall times: {times}; CPU (1 worker: total, 2 workers: critical path): "
+          f"{cpu}")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

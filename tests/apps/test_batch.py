@@ -185,29 +185,44 @@ def test_a_killed_worker_loses_nothing(study, tmp_path):
 
 
 def test_ctrl_c_of_the_cli_then_resume(study, tmp_path):
+    import psutil
     out = tmp_path / "o"
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    # its own session and process group, Ctrl-C sent to the whole group: as a terminal does, so the local
+    # cluster's worker processes get the SIGINT too (they must ignore it, the CLI process shuts them down)
     proc = subprocess.Popen([sys.executable, "-m", "imukin.cli.main", "batch", str(study), "-o", str(out),
-                             "--workers", "1"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--workers", "2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 300:   # wait for the first finished job, then Ctrl-C
-        recs = [json.loads(p.read_text()) for p in out.glob(f"*/*/{TRIAL_RECORD}")] if out.exists() else []
-        if any(r.get("status") == "done" for r in recs) or proc.poll() is not None:
+    while time.monotonic() - t0 < 300:   # wait for a finished trial and another one started, then Ctrl-C
+        recs = [json.loads(p.read_text()) for p in out.glob(f"*/walk*/{TRIAL_RECORD}")] if out.exists() else []
+        st = [r.get("status") for r in recs]
+        if ("done" in st and "started" in st) or proc.poll() is not None:
             break
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+    assert proc.poll() is None, "the batch ended before the Ctrl-C: the test did not test anything"
+    workers = [p for p in psutil.Process(proc.pid).children(recursive=True)]
+    assert len(workers) >= 2, workers
+    os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGINT, err
     assert "interrupted (SIGINT)" in err and "rerun `imukin batch" in err
-    assert "Traceback" not in err
-    _no_temporaries(out)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    gone, alive = psutil.wait_procs(workers, timeout=30)
+    assert not alive, f"worker processes left running: {alive}"
+    # a job stopped mid-way may leave an atomic write's hidden temporary, never a partial output: the rerun
+    # removes the temporaries, redoes the unfinished jobs and skips (digests checked) the finished ones
     done_before = {p.parent.name + "/" + p.parent.parent.name for p in out.glob(f"*/*/{TRIAL_RECORD}")
                    if json.loads(p.read_text())["status"] == "done"}
+    unfinished = {p.parent.name + "/" + p.parent.parent.name for p in out.glob(f"*/*/{TRIAL_RECORD}")
+                  if json.loads(p.read_text())["status"] != "done"}
     assert done_before
     res = run_batch(study, out, workers=2)
     assert all(r["status"] in ("done", "skipped") for r in res.rows), res.lines
     skipped = {r["trial"] + "/" + r["subject"] for r in res.rows if r["status"] == "skipped"}
     assert done_before <= skipped
+    redone = {r["trial"] + "/" + r["subject"]: r["why"] for r in res.rows if r["status"] == "done"}
+    assert unfinished <= set(redone) and all("before, redone" in redone[k] for k in unfinished), redone
     _no_temporaries(out)
 
 

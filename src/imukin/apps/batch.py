@@ -531,8 +531,9 @@ def plan_jobs(study: Study, out: Path) -> list[tuple[Job, list[Job]]]:
     return plan
 
 
-def _connect(scheduler: str | None, workers: int | None):
-    """A dask Client on a new LocalCluster (``workers`` single-threaded processes) or on ``scheduler``."""
+def _connect(scheduler: str | None, workers: int | None, dashboard: bool = False):
+    """A dask Client on a new LocalCluster (``workers`` single-threaded processes, SIGINT ignored and imukin
+    imported in each: :mod:`imukin.apps.batch_worker`; the dashboard only if asked) or on ``scheduler``."""
     import dask
     from distributed import Client, LocalCluster
     if scheduler is not None:
@@ -550,9 +551,11 @@ def _connect(scheduler: str | None, workers: int | None):
     n = workers or os.cpu_count() or 1
     with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENV,
                           "distributed.admin.system-monitor.gil.enabled": False}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0",   # any free port: several studies may run at once
-                               silence_logs=50, env=dict(WORKER_ENV))
+        # the dashboard (bokeh) costs start-up time and scheduler CPU: only on request. The scheduler's
+        # HTTP server starts anyway, on any free port (several studies may run at once; 8787 may be taken)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               scheduler_kwargs={"dashboard": dashboard}, silence_logs=50,
+                               env=dict(WORKER_ENV), preload=["imukin.apps.batch_worker"])
         return Client(cluster), cluster
 
 
@@ -567,10 +570,15 @@ def _study_record(study: Study, out: Path, overwrite: bool) -> Path:
 
 
 def run_batch(study_path, output, *, scheduler: str | None = None, workers: int | None = None,
-              overwrite: bool = False, progress: Callable | None = None) -> BatchResult:
+              overwrite: bool = False, progress: Callable | None = None, dashboard: bool = False,
+              stats: dict | None = None) -> BatchResult:
     """Run a study (see the module docstring). ``progress(event, key, done, total)``: ``("trials", "", done,
     total)`` as jobs finish and ``(phase, key, done, total)`` from inside running jobs (phase ``frames``
-    while IK solves). Interrupted (Ctrl-C), the cluster is shut down; finished jobs stay recorded."""
+    while IK solves). Interrupted (Ctrl-C), the cluster is shut down; finished jobs stay recorded.
+    ``dashboard``: the local cluster's Dask dashboard (its address as ``("dashboard", link, 0, 0)`` and in
+    the summary lines). ``stats`` (a dict,
+    for benchmarks): filled with ``worker_cpu_s`` {worker: CPU seconds of its process} before the cluster
+    closes."""
     study = load_study(study_path)
     out = Path(output)
     rec_path = _study_record(study, out, overwrite)
@@ -604,7 +612,7 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
     lines = []
     client = cluster = None
     if to_run:   # connected before anything is written: an unreachable scheduler leaves no trace
-        client, cluster = _connect(scheduler, workers)
+        client, cluster = _connect(scheduler, workers, dashboard)
     try:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(rec_path, json.dumps({"version": _RECORD_VERSION, "study": str(Path(study_path).resolve()),
@@ -617,9 +625,14 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
             lines.append(f"{sum(1 + len(t) if c is None else len(t) for _, c, t in to_run)} job(s) on "
                          f"{len(client.scheduler_info(n_workers=-1)['workers'])} Dask worker(s)"
                          + (f" at {scheduler}" if scheduler else " (local cluster)"))
+            if dashboard and cluster is not None:
+                lines.append(f"Dask dashboard: {cluster.dashboard_link}")
+                progress("dashboard", cluster.dashboard_link, 0, 0)   # while it runs, not only at the end
             client.subscribe_topic(_EVENTS, lambda ev: progress(ev[1]["phase"], ev[1]["key"], ev[1]["done"],
                                                                 ev[1]["total"]))
             _submit_and_wait(client, to_run, rows, progress, total)
+            if stats is not None:
+                stats["worker_cpu_s"] = client.run(time.process_time)
     finally:
         if client is not None:
             client.close()
@@ -737,6 +750,7 @@ def write_cohort(out: Path, rows: list[dict]) -> list[Path]:
         ncol = 4
         nrow = -(-len(show) // ncol)
         fig = Figure(figsize=(3.2 * ncol, 2.4 * nrow))
+        # fixed margins: tight_layout measured every label and doubled the cost (a serial step after the jobs)
         axes = fig.subplots(nrow, ncol, squeeze=False)
         for ax, k in zip(axes.flat, show):
             ax.fill_between(pct, mean[:, k] - sd[:, k], mean[:, k] + sd[:, k], color="C0", alpha=0.3, lw=0)
@@ -749,7 +763,8 @@ def write_cohort(out: Path, rows: list[dict]) -> list[Path]:
         for ax in axes[-1]:
             ax.set_xlabel("% of trial", fontsize=8)
         fig.suptitle(f"{task}: mean ± SD across {n} subject(s) (each subject: mean of its {task} trials)")
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.5 / (2.4 * nrow), top=1 - 0.8 / (2.4 * nrow),
+                            wspace=0.35, hspace=0.55)
         written.append(atomic_write(out / f"cohort_{task}.png",
                                     lambda tmp, fig=fig: fig.savefig(tmp, dpi=90, format="png"), overwrite=True))
     return written

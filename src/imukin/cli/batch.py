@@ -18,6 +18,8 @@ def add_parser(sub, overwrite_help: str) -> None:
                    "(default: a local cluster)")
     c.add_argument("--workers", type=_positive, metavar="N", help="local worker processes, one thread each "
                    "[count] (default: the machine's cores)")
+    c.add_argument("--dashboard", action="store_true", help="start the local cluster's Dask dashboard (its "
+                   "address is printed; off by default: it costs start-up time and CPU)")
     c.add_argument("--overwrite", action="store_true", help=overwrite_help + " (redoes every trial)")
     c.set_defaults(func=run)
 
@@ -66,6 +68,10 @@ class _BatchProgress:
 
     def __call__(self, event: str, key: str, done: int, total: int) -> None:
         with self._lock:
+            if event == "dashboard":
+                (self._bar.console.print if self._bar is not None else
+                 lambda t: print(t, file=self.stream, flush=True))(f"imukin batch: Dask dashboard at {key}")
+                return
             if event == "trials":
                 self.done, self.total = done, total
                 self.running.pop(key, None)
@@ -102,5 +108,5 @@ def run(a) -> list[str]:
         a.progress.__exit__(None, None, None)   # the batch draws its own trial and frame bars
     with _BatchProgress() as prog:
         res = run_batch(a.study, a.output, scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
-                        progress=prog)
+                        progress=prog, dashboard=a.dashboard)
     return res.lines
