@@ -52,8 +52,11 @@ def _batch(study: Path, out: Path, n: int) -> dict:
     r1 = resource.getrusage(resource.RUSAGE_SELF)
     assert not res.failed, res.lines
     main_cpu = r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
+    per: dict[int, float] = {}
+    for row in res.rows:   # the jobs' own CPU time (their thread's), per worker process
+        per[row["worker"]] = per.get(row["worker"], 0.0) + row["cpu_s"]
     return {"wall": wall, "main_cpu": main_cpu, "worker_cpu": sorted(stats["worker_cpu_s"].values()),
-            "load": (load0, os.getloadavg()[0])}
+            "job_cpu": sorted(per.values()), "load": (load0, os.getloadavg()[0])}
 
 
 def _warm(study_dir: Path, out: Path) -> None:
@@ -104,6 +107,7 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--walk-s", type=float, default=5.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--batch-only", action="store_true", help="skip the serial and `imukin run` timings")
     ap.add_argument("--keep", metavar="DIR", help="write the study here (and reuse it if it is there)")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="imukin-bench-batch-"))
@@ -126,13 +130,15 @@ def main() -> None:
             cpu[name].append(b["main_cpu"] + (sum(b["worker_cpu"]) if n == 1 else max(b["worker_cpu"])))
             loads += b["load"]
             print(f"repeat {r + 1}: {n} worker(s) {b['wall']:.1f} s wall; CPU: batch process {b['main_cpu']:.1f} s, "
-                  f"workers {', '.join(f'{c:.1f}' for c in b['worker_cpu'])} s; load {b['load'][0]:.1f} -> "
+                  f"worker processes {', '.join(f'{c:.1f}' for c in b['worker_cpu'])} s, of which in jobs "
+                  f"{', '.join(f'{c:.1f}' for c in b['job_cpu'])} s; load {b['load'][0]:.1f} -> "
                   f"{b['load'][1]:.1f}", file=sys.stderr)
-        times["serial"].append(_serial(study, tmp / f"serial-{r}"))
-        times["cli"].append(_run_cli(study, tmp))
-        print(f"repeat {r + 1}: serial {times['serial'][-1]:.1f} s, one imukin run {times['cli'][-1]:.1f} s",
-              file=sys.stderr)
-    med = {k: statistics.median(v) for k, v in times.items()}
+        if not a.batch_only:
+            times["serial"].append(_serial(study, tmp / f"serial-{r}"))
+            times["cli"].append(_run_cli(study, tmp))
+            print(f"repeat {r + 1}: serial {times['serial'][-1]:.1f} s, one imukin run {times['cli'][-1]:.1f} s",
+                  file=sys.stderr)
+    med = {k: statistics.median(v) if v else float("nan") for k, v in times.items()}
     mcpu = {k: statistics.median(v) for k, v in cpu.items()}
     print(f"\n{time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, {os.cpu_count()} cores, load average "
           f"{min(loads):.1f}-{max(loads):.1f} (1 min, before and after each batch run); {a.subjects} subjects x "

@@ -22,6 +22,7 @@ from imukin.apps.batch_synth import write_synthetic_study
 from imukin.cli.main import is_progress_line
 from imukin.errors import ConfigError
 from imukin.io import read_mot
+from tests.conftest import missing, require
 
 ROOT = Path(__file__).resolve().parents[2]
 JOINTS = ("hip_flexion_r", "knee_angle_r", "ankle_angle_r", "hip_flexion_l", "knee_angle_l", "ankle_angle_l")
@@ -125,6 +126,73 @@ def test_cohort_is_mean_and_sd_across_subjects(first_run):
     np.testing.assert_allclose(got_sd, np.std(subj, axis=0, ddof=1), atol=1e-4)
     png = (out / "cohort_walk.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+def _cohort_data(page: str) -> dict:
+    import re
+    m = re.search(r'<script type="application/json" id="cohort-data">(.*?)</script>', page, re.S)
+    return json.loads(m.group(1).replace("<\\/", "</"))
+
+
+def test_cohort_report_holds_the_csv_curves_and_opens_offline(first_run):
+    out, res = first_run
+    html = out / "cohort_report.html"
+    assert html in res.outputs
+    page = html.read_text()
+    assert "<script src=" not in page and "<link" not in page   # self-contained: plotly.js inlined
+    assert "Plotly" in page and len(page) > 1_000_000
+    figs = _cohort_data(page)["figures"]
+    assert [f["task"] for f in figs] == ["walk"]
+    with open(out / "cohort_walk.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    traces = {t["name"]: t for t in figs[0]["data"]}
+    for c in ("knee_angle_r", "hip_flexion_l"):   # the band is mean -/+ SD of the CSV (its own numbers)
+        mean = np.array([float(r[f"{c}_mean"]) for r in rows])
+        sd = np.array([float(r[f"{c}_sd"]) for r in rows])
+        np.testing.assert_allclose(traces[f"{c} mean"]["y"], mean, atol=1e-4)
+        np.testing.assert_allclose(traces[f"{c} +SD"]["y"], mean + sd, atol=2e-4)
+        np.testing.assert_allclose(traces[f"{c} -SD"]["y"], mean - sd, atol=2e-4)
+    assert "pelvis_tx mean" not in traces   # translations are not plotted in degrees
+    for sub in ("sub-01", "sub-02"):
+        assert f"<td>{sub}</td>" in page
+
+
+def test_cohort_report_draws_in_a_browser(first_run, tmp_path):
+    """Headless Debian chromium: no console error, no request leaving the file, every panel drawn."""
+    sync = require("playwright.sync_api")
+    import shutil as _sh
+    exe = _sh.which("chromium") or missing("Debian's chromium (apt-get install chromium)")
+    out, _ = first_run
+    errors, requests = [], []
+    with sync.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=exe, timeout=120_000,
+                               args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"])
+        try:
+            page = b.new_page(viewport={"width": 1280, "height": 900})
+            page.set_default_timeout(300_000)
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+
+            def route(r):   # offline: anything but the file itself is refused and recorded
+                if r.request.url.startswith(("file:", "data:", "blob:")):
+                    r.continue_()
+                else:
+                    requests.append(r.request.url)
+                    r.abort()
+            page.route("**/*", route)
+            page.goto((out / "cohort_report.html").as_uri(), wait_until="commit")
+            page.wait_for_function("document.body && document.body.dataset.ready")
+            assert page.evaluate("document.body.dataset.ready") == "1", errors
+            n_panels = page.evaluate("document.querySelectorAll('#cohort-walk .cartesianlayer .subplot').length")
+            n_lines = page.evaluate("document.querySelectorAll('#cohort-walk .scatterlayer .js-line').length")
+            page.screenshot(path=str(tmp_path / "cohort_report.png"), full_page=True)
+        finally:
+            b.close()
+    assert not errors and not requests, (errors, requests)
+    figs = _cohort_data((out / "cohort_report.html").read_text())["figures"]
+    assert n_panels == len(figs[0]["data"]) // 3 and n_panels >= 10
+    assert n_lines == len(figs[0]["data"])   # every trace drew its path
+    assert (tmp_path / "cohort_report.png").stat().st_size > 50_000
 
 
 def test_rerun_skips_unchanged_redoes_changed_and_reports_a_failure(study, first_run, tmp_path):

@@ -18,7 +18,8 @@ Outputs of :func:`run_batch`: ``OUT/<subject>/calibration/`` (calibrated model),
 (``ik_<trial>.mot``, its ``_orientationErrors.sto``, the fused orientations when fused), ``OUT/study.csv``
 and ``OUT/study.md`` (per subject and trial: status, frames, duration, mean IK residual, warnings, error),
 ``OUT/cohort_<task>.csv`` / ``.png`` (mean ± SD across subjects per coordinate, on 0-100 % of the trial),
-``OUT/imukin-batch.json`` (the study's record).
+``OUT/cohort_report.html`` (those curves and the study table, self-contained HTML), ``OUT/imukin-batch.json``
+(the study's record).
 """
 
 from __future__ import annotations
@@ -487,14 +488,15 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
         base = {"version": _RECORD_VERSION, "job": job.key, "kind": job.kind, "inputs": inputs, "settings": sdig}
         atomic_write_text(_record_path(job), json.dumps({**base, "status": "started"}, indent=1) + "\n", overwrite=True)
         prog = _Frames(_events(job))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             got = _calibrate(job, odir, prog) if job.kind == "calibration" else _ik(job, calibrated, odir, prog)
         row["warnings"] = list(dict.fromkeys([str(w.message) for w in caught] +
                                              [s.removeprefix("warning: ") for s in got.pop("lines")
                                               if s.startswith("warning")]))
-        row.update(got, status="done", seconds=time.perf_counter() - t0)
+        row.update(got, status="done", seconds=time.perf_counter() - t0, cpu_s=time.thread_time() - c0,
+                   worker=os.getpid())
         outputs = {p.name: file_digest(p) for p in sorted(odir.iterdir())
                    if p.is_file() and not p.name.startswith(".") and p.name != TRIAL_RECORD}
         kept = {**{k: row[k] for k in ("frames", "duration_s", "residual_deg", "warnings")},
@@ -549,8 +551,12 @@ def _connect(scheduler: str | None, workers: int | None, dashboard: bool = False
                               hint="start it (dask scheduler) or check the address, or omit --scheduler for a "
                                    "local cluster") from None
     n = workers or os.cpu_count() or 1
+    # monitors polled less often than Dask's defaults (0.5 s, 0.1 s): jobs take seconds, and on a 2-core
+    # machine every poll of the scheduler and the workers takes CPU from the jobs
     with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENV,
-                          "distributed.admin.system-monitor.gil.enabled": False}):
+                          "distributed.admin.system-monitor.gil.enabled": False,
+                          "distributed.admin.system-monitor.interval": "2s",
+                          "distributed.worker.memory.monitor-interval": "1s"}):
         # the dashboard (bokeh) costs start-up time and scheduler CPU: only on request. The scheduler's
         # HTTP server starts anyway, on any free port (several studies may run at once; 8787 may be taken)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
@@ -571,12 +577,13 @@ def _study_record(study: Study, out: Path, overwrite: bool) -> Path:
 
 def run_batch(study_path, output, *, scheduler: str | None = None, workers: int | None = None,
               overwrite: bool = False, progress: Callable | None = None, dashboard: bool = False,
-              stats: dict | None = None) -> BatchResult:
+              report: bool = True, stats: dict | None = None) -> BatchResult:
     """Run a study (see the module docstring). ``progress(event, key, done, total)``: ``("trials", "", done,
     total)`` as jobs finish and ``(phase, key, done, total)`` from inside running jobs (phase ``frames``
     while IK solves). Interrupted (Ctrl-C), the cluster is shut down; finished jobs stay recorded.
     ``dashboard``: the local cluster's Dask dashboard (its address as ``("dashboard", link, 0, 0)`` and in
-    the summary lines). ``stats`` (a dict,
+    the summary lines). ``report``: the cohort report ``OUT/cohort_report.html``
+    (:mod:`imukin.apps.batch_report`). ``stats`` (a dict,
     for benchmarks): filled with ``worker_cpu_s`` {worker: CPU seconds of its process} before the cluster
     closes."""
     study = load_study(study_path)
@@ -641,8 +648,11 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
     ordered = [rows[j.key] for cal, trials in plan for j in (cal, *trials) if j.key in rows]
     result = BatchResult(ordered)
     result.outputs += _write_tables(out, ordered)
-    result.outputs += write_cohort(out, ordered)
-    result.outputs += write_report_hook(out, ordered, study)
+    curves = cohort_curves(out, ordered)
+    result.outputs += write_cohort(out, ordered, curves)
+    if report:
+        from imukin.apps.batch_report import write_cohort_report
+        result.outputs.append(write_cohort_report(out, ordered, curves, f"imukin batch: {study.name}"))
     n = {s: sum(r["status"] == s for r in ordered) for s in ("done", "skipped", "failed")}
     lines.append(f"{study.name}: {len(study.subjects)} subject(s), {total} job(s): {n['done']} run, "
                  f"{n['skipped']} skipped (unchanged), {n['failed']} failed")
@@ -731,12 +741,13 @@ def cohort_curves(out: Path, rows: list[dict], n_points: int = 101) -> dict[str,
     return res
 
 
-def write_cohort(out: Path, rows: list[dict]) -> list[Path]:
+def write_cohort(out: Path, rows: list[dict], curves: dict | None = None) -> list[Path]:
     """``cohort_<task>.csv`` (mean and SD per coordinate) and ``cohort_<task>.png`` (rotational coordinates
-    that move, mean ± SD band) for every task with trials."""
+    that move, mean ± SD band) for every task with trials. ``curves``: :func:`cohort_curves` (computed when
+    not given)."""
     from matplotlib.figure import Figure   # lazy: slow to import; no pyplot
     written = []
-    for task, (labels, mean, sd, n) in cohort_curves(out, rows).items():
+    for task, (labels, mean, sd, n) in (cohort_curves(out, rows) if curves is None else curves).items():
         buf = _stdio.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["percent"] + [f"{c}_{s}" for c in labels for s in ("mean", "sd")])
@@ -768,9 +779,3 @@ def write_cohort(out: Path, rows: list[dict]) -> list[Path]:
         written.append(atomic_write(out / f"cohort_{task}.png",
                                     lambda tmp, fig=fig: fig.savefig(tmp, dpi=90, format="png"), overwrite=True))
     return written
-
-
-def write_report_hook(out: Path, rows: list[dict], study: Study) -> list[Path]:
-    """The HTML cohort report, through :mod:`imukin.report` once it exists (issue 14 item 1); until then
-    nothing (the study table and the cohort PNG/CSV are the report)."""
-    return []

@@ -20,6 +20,8 @@ def add_parser(sub, overwrite_help: str) -> None:
                    "[count] (default: the machine's cores)")
     c.add_argument("--dashboard", action="store_true", help="start the local cluster's Dask dashboard (its "
                    "address is printed; off by default: it costs start-up time and CPU)")
+    c.add_argument("--no-report", action="store_true", help="do not write the cohort report "
+                   "OUT/cohort_report.html (docs/batch.md)")
     c.add_argument("--overwrite", action="store_true", help=overwrite_help + " (redoes every trial)")
     c.set_defaults(func=run)
 
@@ -108,5 +110,6 @@ def run(a) -> list[str]:
         a.progress.__exit__(None, None, None)   # the batch draws its own trial and frame bars
     with _BatchProgress() as prog:
         res = run_batch(a.study, a.output, scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
-                        progress=prog, dashboard=a.dashboard)
+                        progress=prog, dashboard=a.dashboard,
+                        report=not a.no_report)
     return res.lines
