@@ -155,6 +155,12 @@ def test_cohort_report_holds_the_csv_curves_and_opens_offline(first_run):
     assert "pelvis_tx mean" not in traces   # translations are not plotted in degrees
     for sub in ("sub-01", "sub-02"):
         assert f"<td>{sub}</td>" in page
+        for t in ("walk_run-01", "walk_run-02"):   # each trial's own report (imukin.report), linked, recorded
+            rep = out / sub / t / "report.html"
+            assert rep.stat().st_size > 1_000_000 and "<script src=" not in rep.read_text()
+            assert f'href="{sub}/{t}/report.html"' in page
+            assert "report.html" in json.loads((out / sub / t / TRIAL_RECORD).read_text())["outputs"]
+    assert not (out / "sub-01" / "calibration" / "report.html").exists()
 
 
 def test_cohort_report_draws_in_a_browser(first_run, tmp_path):
@@ -241,9 +247,10 @@ def test_a_killed_worker_loses_nothing(study, tmp_path):
             if workers:
                 workers[-1].send_signal(signal.SIGKILL)
                 killed.append(workers[-1].pid)
-    res = run_batch(study, out, workers=2, progress=progress)
+    res = run_batch(study, out, workers=2, progress=progress, report=False)
     assert killed, "no worker was killed: the test did not test anything"
     assert [r["status"] for r in res.rows] == ["done"] * 6, res.lines
+    assert not list(out.rglob("*.html"))   # report=False: no trial report, no cohort report
     for r in res.rows:
         rec = json.loads((out / r["subject"] / r["trial"] / TRIAL_RECORD).read_text())
         assert rec["status"] == "done"

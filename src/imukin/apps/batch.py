@@ -15,7 +15,8 @@ changed, output missing or edited); a trial whose calibration was redone is redo
 model changed. A failing job is recorded with its error and the others go on.
 
 Outputs of :func:`run_batch`: ``OUT/<subject>/calibration/`` (calibrated model), ``OUT/<subject>/<trial>/``
-(``ik_<trial>.mot``, its ``_orientationErrors.sto``, the fused orientations when fused), ``OUT/study.csv``
+(``ik_<trial>.mot``, its ``_orientationErrors.sto``, the fused orientations when fused, the trial's
+``report.html``), ``OUT/study.csv``
 and ``OUT/study.md`` (per subject and trial: status, frames, duration, mean IK residual, warnings, error),
 ``OUT/cohort_<task>.csv`` / ``.png`` (mean ± SD across subjects per coordinate, on 0-100 % of the trial),
 ``OUT/cohort_report.html`` (those curves and the study table, self-contained HTML), ``OUT/imukin-batch.json``
@@ -49,6 +50,7 @@ __all__ = ["Job", "Study", "BatchResult", "load_study", "discover_tree", "plan_j
 
 STUDY_RECORD = "imukin-batch.json"
 TRIAL_RECORD = "imukin-batch-trial.json"
+REPORT = "report.html"     # each trial's (imukin.report)
 _RECORD_VERSION = 1
 _EVENTS = "imukin-batch-progress"
 #: Environment of every local worker process: one thread each (Dask runs one job per process; numba,
@@ -100,6 +102,7 @@ class Job:
     odir: str
     settings: dict
     rate_hz: float | None = None
+    report: bool = False      # a trial's report.html (imukin.report)
 
     @property
     def key(self) -> str:
@@ -359,6 +362,8 @@ def why_redo(job: Job, calibrated: str | None) -> tuple[str | None, dict | None]
         return f"input changed ({', '.join(changed) or 'other files'}), redone", rec
     if rec.get("settings") != settings_digest(_job_settings(job)):
         return "settings changed, redone", rec
+    if job.report and REPORT not in rec.get("outputs", {}):
+        return f"{REPORT} asked for, redone", rec
     for name, dig in rec.get("outputs", {}).items():
         p = Path(job.odir) / name
         if not p.exists():
@@ -451,11 +456,28 @@ def _ik(job: Job, calibrated: str, odir: Path, prog: _Frames) -> dict:
     ik = job.settings.get("ik") or {}
     r = native_ik(calibrated, orient, odir / f"ik_{job.name}.mot", time_s=ik.get("time_s"), overwrite=True,
                   rate_hz=job.rate_hz, method=ik.get("method", "exact"), progress=prog)
+    if job.report:
+        prog.phase("report")
+        lines += _trial_report(job, calibrated, r.lines, odir)
     res = r.result
     e = np.degrees(res.errors_rad)
     return {"frames": int(res.q.shape[0]), "duration_s": float(res.time_s[-1] - res.time_s[0]),
             "residual_deg": float(np.nanmean(np.sqrt(np.nanmean(e ** 2, axis=1)))),
             "lines": lines + r.lines}
+
+
+def _trial_report(job: Job, calibrated: str, ik_lines: list[str], odir: Path) -> list[str]:
+    """``odir/report.html``: the trial's report (:mod:`imukin.report`), as ``imukin run`` writes it."""
+    from imukin.report import ReportInputs, write_report   # lazy: plotly is read only when a report is written
+    mot = odir / f"ik_{job.name}.mot"
+    err = odir / f"ik_{job.name}_orientationErrors.sto"
+    settings = {"study subject": job.subject, "trial": job.name, "recording": job.data,
+                **{f"[{sec}]": json.dumps(v, sort_keys=True) for sec, v in job.settings.items() if v}}
+    inp = ReportInputs(model=Path(calibrated), motion=mot, errors=err if err.is_file() else None,
+                       title=f"imukin batch: {job.key}", settings=settings,
+                       command=["imukin", "batch", "(trial " + job.key + ")"])
+    write_report(inp, odir / REPORT, overwrite=True)
+    return []
 
 
 def run_job(job: Job, cal: dict | None = None) -> dict:
@@ -521,13 +543,13 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
 
 # ---------------------------------------------------------------------------------------------- the study run
 
-def plan_jobs(study: Study, out: Path) -> list[tuple[Job, list[Job]]]:
-    """(calibration job, its trial jobs) per subject."""
+def plan_jobs(study: Study, out: Path, report: bool = True) -> list[tuple[Job, list[Job]]]:
+    """(calibration job, its trial jobs) per subject; ``report``: each trial writes its report.html."""
     plan = []
     for s in study.subjects:
         cal = Job("calibration", s.name, "calibration", str(s.calibration), str(s.model),
                   str(out / s.name / "calibration"), study.settings, study.rate_hz)
-        trials = [Job("trial", s.name, t, str(p), "", str(out / s.name / t), study.settings, study.rate_hz)
+        trials = [Job("trial", s.name, t, str(p), "", str(out / s.name / t), study.settings, study.rate_hz, report)
                   for t, p in s.trials.items()]
         plan.append((cal, trials))
     return plan
@@ -582,14 +604,14 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
     total)`` as jobs finish and ``(phase, key, done, total)`` from inside running jobs (phase ``frames``
     while IK solves). Interrupted (Ctrl-C), the cluster is shut down; finished jobs stay recorded.
     ``dashboard``: the local cluster's Dask dashboard (its address as ``("dashboard", link, 0, 0)`` and in
-    the summary lines). ``report``: the cohort report ``OUT/cohort_report.html``
-    (:mod:`imukin.apps.batch_report`). ``stats`` (a dict,
+    the summary lines). ``report``: each trial's ``report.html`` (:mod:`imukin.report`, written by its job)
+    and the cohort report ``OUT/cohort_report.html`` (:mod:`imukin.apps.batch_report`). ``stats`` (a dict,
     for benchmarks): filled with ``worker_cpu_s`` {worker: CPU seconds of its process} before the cluster
     closes."""
     study = load_study(study_path)
     out = Path(output)
     rec_path = _study_record(study, out, overwrite)
-    plan = plan_jobs(study, out)
+    plan = plan_jobs(study, out, report)
     if overwrite:
         for cal, trials in plan:
             for j in (cal, *trials):

@@ -20,8 +20,8 @@ def add_parser(sub, overwrite_help: str) -> None:
                    "[count] (default: the machine's cores)")
     c.add_argument("--dashboard", action="store_true", help="start the local cluster's Dask dashboard (its "
                    "address is printed; off by default: it costs start-up time and CPU)")
-    c.add_argument("--no-report", action="store_true", help="do not write the cohort report "
-                   "OUT/cohort_report.html (docs/batch.md)")
+    c.add_argument("--no-report", action="store_true", help="do not write each trial's report.html nor the "
+                   "cohort report OUT/cohort_report.html (docs/batch.md, docs/report.md)")
     c.add_argument("--overwrite", action="store_true", help=overwrite_help + " (redoes every trial)")
     c.set_defaults(func=run)
 
