@@ -372,12 +372,14 @@ def test_progress_lines_when_stderr_is_not_a_terminal():
     buf = io.StringIO()
     with _BatchProgress(stream=buf, every_s=0.0) as prog:
         prog.t0 -= 2.0   # past the first second, in which nothing is printed
+        prog("dashboard", "http://127.0.0.1:41234/status", 0, 0)
         prog("trials", "", 0, 3)
         prog("frames", "S1/walk", 100, 500)
         prog("trials", "S1/walk", 1, 3)
         prog("frames", "S1/walk", 500, 500)   # a late event of a finished job
         prog("trials", "S1/run", 3, 3)
     lines = buf.getvalue().splitlines()
-    assert all(is_progress_line(s) for s in lines), lines
-    assert lines[1].startswith("imukin batch: 0/3 jobs, running S1/walk 100/500 frames, ")
+    assert lines[0] == "imukin batch: Dask dashboard at http://127.0.0.1:41234/status"   # --dashboard only
+    assert all(is_progress_line(s) for s in lines[1:]), lines
+    assert lines[2].startswith("imukin batch: 0/3 jobs, running S1/walk 100/500 frames, ")
     assert "running" not in lines[-1] and lines[-1].startswith("imukin batch: 3/3 jobs, ")
