@@ -249,7 +249,10 @@ def test_a_killed_worker_loses_nothing(study, tmp_path):
                 killed.append(workers[-1].pid)
     res = run_batch(study, out, workers=2, progress=progress, report=False)
     assert killed, "no worker was killed: the test did not test anything"
-    assert [r["status"] for r in res.rows] == ["done"] * 6, res.lines
+    # a job the killed worker had finished and recorded, but not yet returned, is retried by Dask and found
+    # complete: skipped, not lost
+    st = [r["status"] for r in res.rows]
+    assert set(st) <= {"done", "skipped"} and len(st) == 6 and st.count("skipped") <= 1, res.lines
     assert not list(out.rglob("*.html"))   # report=False: no trial report, no cohort report
     for r in res.rows:
         rec = json.loads((out / r["subject"] / r["trial"] / TRIAL_RECORD).read_text())
