@@ -399,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--raw", metavar="FILE",
                    help="with --per-sensor-heading: the raw recording the orientations were fused from (gyroscopes "
                         "and accelerometers, same rows): headings across 3-DOF joints from the joint-centre "
-                        "accelerations (docs/calibration.md)")
+                        "accelerations (docs/calibration.md); default: none (headings from the IK cost only)")
     c.add_argument("--refine", choices=["movement", "none"],
                    help="after the static pose, refine every sensor's mounting on the movement (what the joints "
                         "with fewer than 3 DOF reveal; docs/calibration.md) or not (default: movement)")
