@@ -235,15 +235,18 @@ def _markers_settings(mk: dict, rel):
                            fill_ends=mk.get("fill_ends", False))
 
 
-def calibration_kwargs(cal: dict, rate_hz, six_d: bool) -> dict:
+def calibration_kwargs(cal: dict, rate_hz, six_d: bool, raw=None) -> dict:
     """[calibration] as keyword arguments of :func:`imukin.workflow.native_calibrate` (``imukin run`` and
-    ``imukin batch`` calibrate alike). ``six_d``: fused without magnetometers (per-sensor heading default)."""
+    ``imukin batch`` calibrate alike). ``six_d``: fused without magnetometers (per-sensor heading default);
+    ``raw``: the raw recording fused here (a 6D fusion's accelerometers give the headings across 3-DOF joints)."""
+    per_sensor = cal.get("per_sensor_heading", six_d)
     return {"base_imu": cal.get("base_imu"), "base_heading": cal.get("base_heading", "z"),
             "sensor_to_opensim_deg": tuple(cal.get("sensor_to_opensim_deg", (0, 0, 0))),
             "static_window_s": cal.get("static_window_s"), "heading": cal.get("heading", "horizontal"),
             "refine": cal.get("refine_heading", True), "rate_hz": rate_hz,
             "per_sensor_heading": cal.get("per_sensor_heading", six_d), "refine_mountings_mode": cal.get("refine"),
-            "refine_window_s": cal.get("refine_window_s")}
+            "refine_window_s": cal.get("refine_window_s"),
+            "raw_path": str(raw) if (six_d and raw is not None and per_sensor) else None}
 
 
 def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
@@ -282,9 +285,7 @@ def _imu_stages(cfg: dict, rel, odir: Path) -> tuple[list[Stage], Path, Path]:
         stages.append(Stage("fusion", [raw], fset, [orient], lambda: fuse_file(
             raw, orient, method=fset["method"], params=fset["params"], rate_hz=rate, cutoff_hz=fset["cutoff_hz"],
             use_mag=fset["use_mag"], overwrite=True).lines))
-    cset = calibration_kwargs(cal, rate, six_d)
-    # 6D fused here from a raw recording: its accelerometers give the headings across 3-DOF joints
-    cset["raw_path"] = str(raw) if (six_d and fu is not None and cal.get("per_sensor_heading", six_d)) else None
+    cset = calibration_kwargs(cal, rate, six_d, raw if fu is not None else None)
 
     def do_calibrate():
         c = native_calibrate(model, orient, calibrated, overwrite=True, **cset)

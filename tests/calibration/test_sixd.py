@@ -178,3 +178,35 @@ dir = "out"
     lumbar = [np.sqrt(np.mean((mot.column(j)[sel] - motion.column(j)[sel]) ** 2))
               for j in ("lumbar_extension", "lumbar_bending", "lumbar_rotation")]
     assert max(lumbar) < 1.0, lumbar
+
+
+def test_batch_6d_fusion_calibrates_as_imukin_run(world, tmp_path):
+    """``imukin batch`` fusing a raw calibration trial without the magnetometer calibrates exactly as ``imukin run``
+    does: the raw signals reach the per-sensor headings (the torso's across the 3-DOF lumbar joint)."""
+    from imukin.cli.main import main
+    from imukin.config import run_config
+    from imukin.io.csv import write_csv
+    from imukin.model.writer import read_calibration_record
+    truth, model, motion = world
+    sim = S.raw_trial(truth, motion, seed=3)
+    write_csv(sim.measured, tmp_path / "walk.csv", overwrite=True)
+    M.models(tmp_path)
+    cal = ('[calibration]\nbase_imu = "pelvis_imu"\nbase_heading = "x"\nsensor_to_opensim_deg = [-90.0, 0.0, 0.0]\n'
+           'static_window_s = [0.0, 1.5]\nrefine = "none"\n\n[fusion]\nmethod = "vqf"\nuse_mag = false\n\n')
+    (tmp_path / "run.toml").write_text(f'[trial]\nmodel = "model.osim"\norientations = "walk.csv"\n'
+                                       f'rate_hz = {sim.measured.rate_hz}\n\n{cal}[output]\ndir = "run"\n')
+    (tmp_path / "study.toml").write_text(f'[study]\nmodel = "model.osim"\ncalibration = "walk"\n'
+                                         f'rate_hz = {sim.measured.rate_hz}\n\n{cal}'
+                                         '[subjects.S01]\ntrials = { walk = "walk.csv", walk2 = "walk.csv" }\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        run_config(tmp_path / "run.toml")
+        assert main(["batch", str(tmp_path / "study.toml"), "-o", str(tmp_path / "batch"), "--workers", "1",
+                     "--no-report"]) == 0
+    theirs = read_calibration_record(next((tmp_path / "run").glob("*_calibrated.osim")))
+    ours = read_calibration_record(next((tmp_path / "batch").rglob("*_calibrated.osim")))
+    a, b = ours["sensor_heading_rad"], theirs["sensor_heading_rad"]
+    assert set(a) == set(b) and "torso_imu" in b
+    for k in b:
+        assert a[k] == pytest.approx(b[k], abs=1e-9), k
+    np.testing.assert_allclose(ours["R_world_to_ground"], theirs["R_world_to_ground"], atol=1e-12)

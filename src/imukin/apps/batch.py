@@ -445,7 +445,8 @@ def _calibrate(job: Job, odir: Path, prog: _Frames) -> dict:
     six_d = job.settings.get("fusion") is not None and not job.settings["fusion"].get("use_mag", True)
     out = odir / f"{Path(job.model).stem}_calibrated.osim"
     prog.phase("calibrating")
-    c = native_calibrate(job.model, orient, out, overwrite=True, **calibration_kwargs(cal, job.rate_hz, six_d))
+    raw = Path(job.data) if Path(job.data).is_file() and _mapping_in(Path(job.data)) is None else None
+    c = native_calibrate(job.model, orient, out, overwrite=True, **calibration_kwargs(cal, job.rate_hz, six_d, raw))
     lines += c.lines + (c.refinement.report_lines() if c.refinement else [])
     return {"calibrated": str(out), "lines": lines}
 
