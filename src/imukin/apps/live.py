@@ -354,8 +354,10 @@ def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None, wait_s: f
     wait_s: how long an LSL stream may take to appear [s]."""
     if spec.startswith("udp://"):
         host, _, port = spec[6:].rpartition(":")
-        if not host or not port.isdigit():
-            raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT, e.g. udp://127.0.0.1:9000")
+        host = host[1:-1] if host.startswith("[") and host.endswith("]") else host   # [IPv6]:port
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT with a port 1-65535, e.g. "
+                              "udp://127.0.0.1:9000")
         return _UdpSource(host, int(port))
     if spec.startswith("lsl:"):
         try:
@@ -372,8 +374,13 @@ def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None, wait_s: f
             speed = 0.0 if r == "max" else float(r)
             if r != "max" and not speed > 0:
                 raise ConfigError(f"--source {spec!r}: the replay rate must be > 0 (times real time) or 'max'")
+        elif at and r and not Path(body).exists():   # a file name may hold an '@'
+            raise ConfigError(f"--source {spec!r}: the replay rate {r!r} after '@' is not a number or 'max'",
+                              hint="replay:FILE@2 plays twice as fast as recorded, replay:FILE@max unpaced")
         else:
             path = body
+        if not path:
+            raise ConfigError(f"--source {spec!r}: no file after 'replay:'", hint="replay:FILE[@RATE]")
         return _ReplaySource(path, speed, input_kind, rate_hz)
     raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT, lsl:STREAM or replay:FILE[@RATE]")
 
