@@ -98,12 +98,44 @@ def test_sensor_missing_in_the_window_is_kept(world):
     static = _static(model, table)
     q = table.sensors["calcn_l_imu"].quat
     q[table.time_s > 3.0] = np.nan
+    # bias_margin=0: the plain least-squares estimate. Here the noise-free right leg keeps a 0.66 deg systematic
+    # misfit, and the direction shared by both knees (with the common heading) does not clear the bias guard
+    # (refine.py, bias_margin): the guard, on by default, holds it back (left tibia 1.3 deg off instead of 0)
     with pytest.warns(UserWarning, match=r"calcn_l_imu has data on only \d+% of the refinement window"):
-        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5))
+        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5),
+                              settings=RefineSettings(bias_margin=0.0))
     assert mv.applied and not mv.sensors["calcn_l_imu"].refined
     assert np.array_equal(mv.calibration.R_body_sensor["calcn_l_imu"], static.R_body_sensor["calcn_l_imu"])
     # the left knee still refines its femur and tibia (the ankle joint drops out with the foot sensor)
     assert mv.sensors["tibia_l_imu"].refined and np.hypot(*_error_body(mv.calibration, truth, "tibia_l_imu")[:2]) < 0.3
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_perfect_pose_on_fused_data_not_made_worse(world, seed):
+    """Issue 13 target on realistically fused data: raw IMU signals (mems-industrial errors) fused by VQF 9D,
+    perfect calibration pose (tests/calibration/sixd_sim.py). Without the bias guard the refinement absorbs the
+    fusion's gait-phase errors (seed 0: hip rotation 0.21 -> 1.08 deg, split halves of the window agree within
+    0.1 deg, so no consistency test sees it); with it no coordinate is worse by more than 0.02 deg. Seed 0 was
+    used while developing the guard, seed 4 was not."""
+    import tests.calibration.sixd_sim as S
+    from imukin.calibration import refine_heading
+    _, truth, model, _ = world
+    motion = M.walking_motion(walk_s=10.0)
+    sim = S.raw_trial(truth, motion, seed=seed)
+    tab = S.with_raw(S.fused(sim, True), sim)
+    st = CalibrationSettings(tuple(np.radians(S.SO_DEG)), "pelvis_imu", "x", heading="horizontal",
+                             static_window_s=(0.0, 1.5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        head = refine_heading(model, tab, st).calibration
+        mv = refine_mountings(model, tab, head, static_window_s=st.static_window_s)
+    e0 = M.rmse(M.solve(model, tab, head), motion)
+    e1 = M.rmse(M.solve(model, tab, mv.calibration), motion)
+    assert np.all(e1 - e0 <= 0.02), dict(zip(M.JOINTS, (e1 - e0).round(3)))
+    rec = mv.record()
+    assert rec["directions_observed"] >= 8 and rec["systematic_residual_deg"] > 0
+    assert rec["directions_kept"] < rec["directions_observed"]
+    assert "beyond the bias bound" in mv.report_lines()[0]
 
 
 def test_perfect_pose_not_made_worse(world):
@@ -171,6 +203,9 @@ def test_bad_settings(world, tmp_path):
     d, truth, model, motion = world
     with pytest.raises(InputError, match="t0 < t1"):
         RefineSettings(window_s=(5.0, 3.0))
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(InputError, match="bias_margin"):
+            RefineSettings(bias_margin=bad)
     table = M.data(truth, motion, mispose_deg=0.0, seed=0)
     with pytest.raises(InputError, match="holds 0 frames"):
         refine_mountings(model, table, _static(model, table), settings=RefineSettings(window_s=(50.0, 60.0)))

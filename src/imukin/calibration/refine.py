@@ -17,6 +17,16 @@ rotation of a sensor joined to the others only by 3-DOF joints, the global headi
 parameter at all) are not moved, so they keep the static estimate exactly; ``mu`` (from ``prior_deg``) damps the
 weakly observed rest.
 
+Bias guard (``bias_margin``): on fused data the orientation errors of the filter are not white but repeat with
+the gait phase (VQF 9D, simulated ``mems-industrial`` walking, perfect pose: the plain estimate turns femur and
+tibia by 1.3 deg, hip rotation RMSE 0.21 -> 1.08 deg; both halves of the window give the same turn within 0.1 deg,
+so no split-window test exposes it). A residual of time-correlated RMS ``sig_s`` on sensor ``s`` can bias the
+estimate along an eigen-direction ``k`` of the reduced information (eigenvalue ``lam_k``, share ``c_sk`` of sensor
+``s``) by up to ``sum_s sqrt(c_sk) sig_s / sqrt(lam_k)`` (Cauchy-Schwarz). ``sig_s`` is taken from the residual left
+at the least-squares solution minus its white part (from frame-to-frame differences). A direction is refined
+only when its estimate exceeds ``bias_margin`` times that bound; otherwise it keeps the static value, and the
+record says how many directions were kept and the residual level that decided it.
+
 Guards: joints (sensor to sensor, fewer than 3 DOF) whose coordinates move less than ``min_range_deg`` in the
 window are named in a warning with the movement they need, and their sensors are not refined on them; with no
 excited joint, or sensors missing from most of the window, the static calibration is kept (and said so).
@@ -49,7 +59,9 @@ class RefineSettings:
     min_information: eigenvalue of the reduced information per frame (per unit sensor weight) below which a
     direction is unobserved and not moved; min_valid_fraction: a sensor with data on fewer of the window's
     frames is not refined; max_iterations, tolerance_deg: Gauss-Newton stops when a step moves no sensor by
-    more than this."""
+    more than this; bias_margin: an observed direction is refined only when its estimate exceeds this many
+    times the largest bias the residual left unexplained (its time-correlated part: the fusion's own errors) could
+    put into it, else it keeps the static estimate (module docstring); 0: the plain least-squares estimate."""
 
     window_s: tuple[float, float] | None = None
     max_frames: int = 1000
@@ -59,6 +71,7 @@ class RefineSettings:
     min_valid_fraction: float = 0.5
     max_iterations: int = 8
     tolerance_deg: float = 0.005
+    bias_margin: float = 2.0
 
     def __post_init__(self):
         if self.window_s is not None:
@@ -70,6 +83,8 @@ class RefineSettings:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise InputError(f"RefineSettings.{name} = {v!r} must be a positive number")
+        if not (np.isfinite(self.bias_margin) and self.bias_margin >= 0):
+            raise InputError(f"RefineSettings.bias_margin = {self.bias_margin!r} must be a number >= 0")
         if self.max_frames < 20 or self.max_iterations < 1:
             raise InputError("RefineSettings: max_frames must be >= 20 and max_iterations >= 1")
 
@@ -116,12 +131,17 @@ class MovementRefinement:
     n_frames: int
     iterations: int
     notes: list[str] = field(default_factory=list)
+    systematic_residual_deg: float = float("nan")
+    directions_kept: int = 0
+    directions_observed: int = 0
 
     def report_lines(self) -> list[str]:
         t0, t1 = self.window_s
         head = (f"movement refinement over {t0:.2f}-{t1:.2f} s ({self.n_frames} frames, {self.iterations} "
                 f"Gauss-Newton steps): IK residual RMS {self.residual_before_deg:.3f} -> "
-                f"{self.residual_after_deg:.3f} deg" if self.applied else
+                f"{self.residual_after_deg:.3f} deg; {self.directions_kept} of {self.directions_observed} observed "
+                f"directions beyond the bias bound of the unexplained residual "
+                f"({self.systematic_residual_deg:.3f} deg time-correlated)" if self.applied else
                 f"movement refinement over {t0:.2f}-{t1:.2f} s: not applied, static calibration kept")
         out = [head]
         for j in self.joints:
@@ -139,6 +159,8 @@ class MovementRefinement:
                 "n_frames": self.n_frames, "iterations": self.iterations,
                 "residual_before_deg": round(self.residual_before_deg, 5),
                 "residual_after_deg": round(self.residual_after_deg, 5),
+                "systematic_residual_deg": round(self.systematic_residual_deg, 5),
+                "directions_observed": self.directions_observed, "directions_kept": self.directions_kept,
                 "sensors": {s.sensor: {"refined": s.refined, "rotation_deg": [round(float(v), 5) for v in s.rotation_deg],
                                        "angle_deg": round(s.angle_deg, 5), "observed_dof": s.observed_dof,
                                        "reason": s.reason} for s in self.sensors.values()},
@@ -394,6 +416,46 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
             break
     cal_model, ik, res = _solve(model, R_cur, body_of, sensors, t, R_meas, weights, None)
     ok = np.isfinite(res.cost)
+    n_obs = basis.shape[1]
+    n_kept, sig_sys = n_obs, float("nan")
+    if st.bias_margin > 0:
+        # Residual left at the least-squares solution, split into its white part (estimated from frame-to-frame
+        # differences: white noise of variance s^2 gives differences of variance 2 s^2, a smooth error almost
+        # none) and the rest, time-correlated (the fusion's gait-phase errors): white noise averages out over
+        # the window, a correlated error does not, and along a direction of information lam it can bias the
+        # estimate by up to ~sig / sqrt(lam) (Cauchy-Schwarz on the linearised normal equations). Splitting
+        # the window does not reveal it (it repeats every stride), so each direction keeps only what exceeds
+        # that bound clearly (bias_margin times); the rest stays at the static estimate.
+        # per-direction sensitivities from the last Gauss-Newton linearisation: residual change of sensor s at
+        # frame t per unit of the reduced parameters, M_ts = E_s - J_ts A_t^-1 B_t (pose re-solved)
+        M_ = E[None] - np.einsum("nsif,nfp->nsip", J, AiB)                  # (n, S, 3, P)
+        w_lin = w                                                           # (n, S) weights of that linearisation
+        norm_w = float(np.mean(w_s[hidx]))
+        Rm = cal_model.forward_kinematics(cal_model.complete(res.q[ok]), ik.sensor_names)[0]
+        r = _log(np.einsum("nsji,nsjk->nsik", Rm, R_meas[ok]))
+        v = valid[ok]
+        r = np.where(v[..., None], r, 0.0)
+        tot = (np.where(v, w_s, 0.0)[..., None] * r ** 2).sum(axis=(0, 2)) / len(r)          # (S,)
+        both = v[1:] & v[:-1]
+        dif = (np.where(both, w_s, 0.0)[..., None] * (r[1:] - r[:-1]) ** 2).sum(axis=(0, 2)) / (2 * max(len(r) - 1, 1))
+        sig_s = np.sqrt(np.maximum(tot - dif, 0.0) / norm_w)              # (S,) time-correlated residual per sensor
+        sig_sys = float(np.sqrt(np.sum(sig_s ** 2)))
+        lam_b, W = np.linalg.eigh(basis.T @ H @ basis)
+        U = basis @ W                                                       # (P, k) eigen-directions
+        xi = U.T @ x
+        # each sensor's share c_sk of direction k's information; by Cauchy-Schwarz per sensor, a residual of
+        # time-correlated RMS sig_s biases direction k by at most sum_s sqrt(c_sk) sig_s / sqrt(lam_k)
+        c = (w_lin[..., None, None] * np.einsum("nsip,pk->nsik", M_, U) ** 2).sum(axis=(0, 2))   # (S, k)
+        c = c / np.maximum(c.sum(axis=0, keepdims=True), 1e-300)
+        bound = (np.sqrt(c) * sig_s[:, None]).sum(axis=0) / np.sqrt(np.maximum(lam_b, 1e-12))
+        xi_kept = np.where(np.abs(xi) > st.bias_margin * bound, xi, 0.0)
+        n_kept = int(np.count_nonzero(xi_kept))
+        x = U @ xi_kept
+        for k in hidx:
+            R_cur[sensors[k]] = R0[sensors[k]] @ _exp(E[k] @ x)
+        cal_model, ik, res = _solve(model, R_cur, body_of, sensors, t, R_meas, weights, None)
+        ok = np.isfinite(res.cost)
+        sig_sys = float(np.degrees(sig_sys))
     resid1 = float(np.degrees(np.sqrt(np.nanmean(res.errors_rad[ok] ** 2))))
     h_deg = float(np.degrees(x[-1]))
     sr = {}
@@ -403,7 +465,11 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
             continue
         k = sensors.index(s)
         rot = np.degrees(E[k] @ x)
-        if s in refinable:
+        if not np.any(rot) and (s in refinable or k in hidx) and n_kept < n_obs:
+            sr[s] = SensorRefinement(s, np.zeros(3), 0.0, 0, False,
+                                     f"no observed direction of it clears {st.bias_margin:g} x the bias the unexplained "
+                                     f"time-correlated residual ({sig_sys:.3f} deg) could cause: static mounting kept")
+        elif s in refinable:
             a = ridx.index(k)
             blk = basis[3 * a:3 * a + 3]
             js = [j.name for j in excited if s in (j.parent_sensor, j.child_sensor)]
@@ -418,7 +484,8 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
             sr[s] = SensorRefinement(s, np.zeros(3), 0.0, 0, False, reasons.get(s, "not refined"))
     new = dataclasses.replace(calibration, R_body_sensor={**calibration.R_body_sensor, **R_cur},
                               notes=list(calibration.notes))
-    out = MovementRefinement(new, True, sr, joints, resid0, resid1, window, int(idx.size), it, notes)
+    out = MovementRefinement(new, True, sr, joints, resid0, resid1, window, int(idx.size), it, notes,
+                             sig_sys, n_kept, n_obs)
     new.notes.extend(out.report_lines())
     new.refinement = out.record()
     return out
