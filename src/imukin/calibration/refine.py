@@ -139,9 +139,10 @@ class MovementRefinement:
         t0, t1 = self.window_s
         head = (f"movement refinement over {t0:.2f}-{t1:.2f} s ({self.n_frames} frames, {self.iterations} "
                 f"Gauss-Newton steps): IK residual RMS {self.residual_before_deg:.3f} -> "
-                f"{self.residual_after_deg:.3f} deg; {self.directions_kept} of {self.directions_observed} observed "
-                f"directions beyond the bias bound of the unexplained residual "
-                f"({self.systematic_residual_deg:.3f} deg time-correlated)" if self.applied else
+                f"{self.residual_after_deg:.3f} deg; " + (
+                    f"{self.directions_kept} of {self.directions_observed} observed directions beyond the bias "
+                    f"bound of the unexplained residual ({self.systematic_residual_deg:.3f} deg time-correlated)"
+                    if np.isfinite(self.systematic_residual_deg) else "bias guard off") if self.applied else
                 f"movement refinement over {t0:.2f}-{t1:.2f} s: not applied, static calibration kept")
         out = [head]
         for j in self.joints:
@@ -159,7 +160,8 @@ class MovementRefinement:
                 "n_frames": self.n_frames, "iterations": self.iterations,
                 "residual_before_deg": round(self.residual_before_deg, 5),
                 "residual_after_deg": round(self.residual_after_deg, 5),
-                "systematic_residual_deg": round(self.systematic_residual_deg, 5),
+                "systematic_residual_deg": (round(self.systematic_residual_deg, 5)
+                                            if np.isfinite(self.systematic_residual_deg) else None),
                 "directions_observed": self.directions_observed, "directions_kept": self.directions_kept,
                 "sensors": {s.sensor: {"refined": s.refined, "rotation_deg": [round(float(v), 5) for v in s.rotation_deg],
                                        "angle_deg": round(s.angle_deg, 5), "observed_dof": s.observed_dof,
