@@ -522,6 +522,12 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
     per_sensor_heading, headings across 3-DOF joints come from the joint-centre accelerations
     (docs/calibration.md)."""
     mode = DEFAULT_REFINE if refine_mountings_mode is None else refine_mountings_mode
+    six_d_default = per_sensor_heading and refine_mountings_mode is None and mode == "movement"
+    if six_d_default:
+        # per-sensor (6D) headings: a constant heading error of a near-vertical segment looks exactly like a
+        # mounting turned about its long axis, which the refinement absorbs and its bias guard cannot see
+        # (docs/calibration.md, "Bias guard"): off unless asked for
+        mode = "none"
     if raw_path is not None and not per_sensor_heading:
         raise ConfigError("a raw recording was given but per-sensor headings are off",
                           hint="add --per-sensor-heading, or drop --raw")
@@ -579,6 +585,9 @@ def native_calibrate(model_path, orientations_path, output, *, base_imu=None, ba
             cal = mv.calibration
             if not mv.applied:
                 cal.notes.extend(mv.report_lines())
+    if six_d_default:
+        cal.notes.append("sensor mountings not refined from the movement: per-sensor (6D) headings are on, and the "
+                         "refinement would take their heading errors for mountings (--refine movement to force it)")
     write_calibrated_osim(model, cal, output, overwrite=overwrite)
     lines = pre + cal.report_lines()
     if dropped:

@@ -210,3 +210,23 @@ def test_batch_6d_fusion_calibrates_as_imukin_run(world, tmp_path):
     for k in b:
         assert a[k] == pytest.approx(b[k], abs=1e-9), k
     np.testing.assert_allclose(ours["R_world_to_ground"], theirs["R_world_to_ground"], atol=1e-12)
+
+
+def test_per_sensor_headings_leave_the_mountings_unrefined_unless_asked(world, tmp_path):
+    """6D with per-sensor headings: the movement refinement (the default otherwise) is off unless asked for, and
+    the calibration says so; asked for, it runs (docs/calibration.md: it takes heading errors for mountings)."""
+    from imukin.io import write_sto
+    from imukin.workflow import native_calibrate
+    truth, model, motion = world
+    sim = S.raw_trial(truth, motion, seed=0)
+    write_sto(S.fused(sim, False), tmp_path / "six.sto", overwrite=True)
+    M.models(tmp_path)
+    kw = dict(base_imu="pelvis_imu", base_heading="x", sensor_to_opensim_deg=(-90, 0, 0), static_window_s=(0, 1.5),
+              per_sensor_heading=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        off = native_calibrate(tmp_path / "model.osim", tmp_path / "six.sto", tmp_path / "a.osim", **kw)
+        on = native_calibrate(tmp_path / "model.osim", tmp_path / "six.sto", tmp_path / "b.osim",
+                              refine_mountings_mode="movement", **kw)
+    assert off.movement is None and any("per-sensor (6D) headings are on" in n for n in off.calibration.notes)
+    assert on.movement is not None
