@@ -50,6 +50,7 @@ Schema (paths relative to the TOML file; every key is checked, unknown keys are 
 
 from __future__ import annotations
 
+import difflib
 import re
 import tomllib
 from pathlib import Path
@@ -169,6 +170,20 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
     if rw is not None and ref == "none":
         raise ConfigError("[calibration] refine_window_s is set but refine = \"none\"", path=path,
                           line=_key_line(text, "refine_window_s"), hint="drop one of them")
+    # settings that would otherwise fail only in their stage, after the earlier stages had written their files
+    from imukin.fusion.api import METHODS as FUSION_METHODS
+    from imukin.ik.estimators import METHODS as IK_METHODS
+    for sec, key, allowed in (("ik", "method", (*IK_METHODS, "opensense")), ("fusion", "method", FUSION_METHODS)):
+        v = cfg.get(sec, {}).get(key)
+        if v is not None and v not in allowed:
+            near = difflib.get_close_matches(v, allowed, n=1)
+            raise ConfigError(f"[{sec}] {key} = {v!r} is not one of {', '.join(allowed)}", path=path,
+                              line=_key_line(text, key, sec), hint=f"did you mean {near[0]!r}?" if near else None)
+    for sec, key in (("ik", "time_s"), ("calibration", "static_window_s"), ("markers", "time_s")):
+        v = cfg.get(sec, {}).get(key)
+        if v is not None and not v[0] < v[1]:
+            raise ConfigError(f"[{sec}] {key} = {v!r}: t0 must be before t1 [s]", path=path,
+                              line=_key_line(text, key, sec))
     so = cfg.get("calibration", {}).get("sensor_to_opensim_deg")
     if so is not None:
         check_angle_unit(so, "deg", what="[calibration] sensor_to_opensim_deg", path=path)
@@ -176,12 +191,17 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
     return cfg
 
 
-def _key_line(text: str | None, key: str) -> int | None:
-    """1-based line of the first ``key =`` in the TOML text (for the error message); None without text."""
+def _key_line(text: str | None, key: str, section: str | None = None) -> int | None:
+    """1-based line of the first ``key =`` in the TOML text (in ``[section]`` when given) for the error message;
+    None without text."""
     if text is None:
         return None
+    current = None
     for i, line in enumerate(text.splitlines(), start=1):
-        if re.match(rf"\s*{re.escape(key)}\s*=", line):
+        m = re.match(r"\s*\[([^\]]+)\]", line)
+        if m:
+            current = m.group(1).strip()
+        elif (section is None or current == section) and re.match(rf"\s*{re.escape(key)}\s*=", line):
             return i
     return None
 

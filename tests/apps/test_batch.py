@@ -234,6 +234,24 @@ def test_rerun_skips_unchanged_redoes_changed_and_reports_a_failure(study, first
     _no_temporaries(out)
 
 
+def test_cli_exit_status_is_1_when_a_job_failed(study, first_run, tmp_path, capsys):
+    """The others run and are written, but a script must see that the study is not complete: exit status 1 and
+    a last line saying how many jobs failed (exit 0 when every job is done or skipped)."""
+    from imukin.cli.main import main
+    out0, _ = first_run
+    out = tmp_path / "o"
+    shutil.copytree(out0, out)
+    s2 = tmp_path / "s"
+    shutil.copytree(study, s2)
+    assert main(["batch", str(s2), "-o", str(out), "--workers", "1"]) == 0   # all skipped
+    bad = next((s2 / "sub-01" / "motion" / "sub-01_task-walk_run-01").glob("*_00B50001.txt"))
+    bad.write_text(bad.read_text()[:300])
+    capsys.readouterr()
+    assert main(["batch", str(s2), "-o", str(out), "--workers", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "1 of " in err and "job(s) failed" in err and "exit status 1" in err, err
+
+
 def test_a_killed_worker_loses_nothing(study, tmp_path):
     import psutil
     out = tmp_path / "o"
@@ -331,6 +349,27 @@ trials = {{ walk = "{study}/sub-02/motion/sub-02_task-walk_run-01" }}
     assert "5 problem(s)" in msg, msg
     for what in ("unknown key 'colour'", "cutoff_hz = -5", "nowhere/walk.sto", "missing.osim", "'stand'"):
         assert what in msg, (what, msg)
+    assert not out.exists()
+
+
+def test_bad_ik_method_is_a_problem_before_running(study, tmp_path):
+    """[ik] method misspelt: listed before anything runs (it used to start the cluster, calibrate every subject
+    and fail every IK job)."""
+    toml = tmp_path / "ik.toml"
+    toml.write_text(f"""
+[study]
+model = "{study}/sub-01/sub-01_model.osim"
+calibration = "static"
+
+[ik]
+method = "exakt"
+
+[subjects.S1]
+trials = {{ static = "{study}/sub-01/motion/sub-01_task-static", walk = "{study}/sub-01/motion/sub-01_task-static" }}
+""")
+    out = tmp_path / "o"
+    with pytest.raises(ConfigError, match=r"\[ik\] method = 'exakt'.*did you mean 'exact'"):
+        run_batch(toml, out)
     assert not out.exists()
 
 

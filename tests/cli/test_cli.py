@@ -110,6 +110,25 @@ def test_run_config_rejects_unknown_keys(tmp_path):
     assert code == 2 and "unknown key 'tyme_s' in [ik]" in err
 
 
+@pytest.mark.parametrize("section, text, expect", [
+    ("[ik]", 'method = "exakt"', ["c.toml:7", "[ik] method = 'exakt'", "did you mean 'exact'"]),
+    ("[fusion]", 'method = "madgwik"', ["c.toml:7", "[fusion] method = 'madgwik'", "did you mean 'madgwick'"]),
+    ("[ik]", "time_s = [5, 2]", ["c.toml:7", "[ik] time_s", "t0 must be before t1"]),
+    ("[calibration]", "static_window_s = [1.0, 1.0]", ["c.toml:7", "static_window_s", "t0 must be before t1"]),
+])
+def test_run_config_checks_values_before_any_stage(tmp_path, section, text, expect):
+    """A bad value in a later stage's section is one error with its line before anything runs: nothing written
+    (it used to surface after the calibration had been written)."""
+    (tmp_path / "c.toml").write_text(f'[trial]\nmodel = "m.osim"\norientations = "o.sto"\n[output]\ndir = "res"\n'
+                                     f'{section}\n{text}\n')
+    code, out, err = run("run", str(tmp_path / "c.toml"))
+    line = [l for l in err.splitlines() if l.startswith("imukin: error:")]
+    assert code == 2 and len(line) == 1 and "Traceback" not in err, err
+    for e in expect:
+        assert e in line[0], (e, line[0])
+    assert not (tmp_path / "res").exists()
+
+
 def test_opensense_ik_defaults_to_exact_and_says_how_it_relates_to_opensense(example_dir):
     """The default is the exact solver (header and summary say so); --solver opensense reports its early stops."""
     s = (example_dir / "myIMUIK_Setup.xml").read_text().replace("<time_range>7.25 15</time_range>",

@@ -112,4 +112,8 @@ def run(a) -> list[str]:
         res = run_batch(a.study, a.output, scheduler=a.scheduler, workers=a.workers, overwrite=a.overwrite,
                         progress=prog, dashboard=a.dashboard,
                         report=not a.no_report)
+    if res.failed:   # the others ran and were written; a script must still see that the study is not complete
+        a.exit_code = 1
+        print(f"imukin batch: {len(res.failed)} of {len(res.rows)} job(s) failed (listed above); exit status 1",
+              file=sys.stderr)
     return res.lines

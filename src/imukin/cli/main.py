@@ -672,7 +672,7 @@ def main(argv=None) -> int:
                         con.print(line, markup=False)
                 # timing is progress: on stderr, so stdout holds only the requested output (with --json only JSON)
                 _console(stderr=True).print(f"done in {time.perf_counter() - t0:.2f} s", markup=False)
-                return 0
+                return int(getattr(args, "exit_code", 0))   # 1: finished, but part of the work failed (batch)
             except ImukinError as exc:
                 print(f"imukin: error: {exc}", file=sys.stderr)
                 return 2
