@@ -274,6 +274,9 @@ def test_validate_results_are_found_and_shown(run_dir, tmp_path):
     comp = json.loads((res / "validation" / "comparison.json").read_text())
     code, so, e = cli("report", res, "-o", tmp_path / "r.html")
     assert code == 0, e
+    # IMU IK leaves the pelvis translations at their defaults: the walker's metres of travel are not its error
+    assert "largest RMSE" in so and " m (pelvis_t" not in so, so
+    assert "3 coordinate(s) constant in the test, not estimated and not scored: pelvis_tx, pelvis_ty, pelvis_tz" in so
     html = (tmp_path / "r.html").read_text()
     assert "comparison.json (imukin validate)" in html and "offset mean" in html
     for c in comp["coordinates"]:
@@ -334,3 +337,19 @@ def test_skeleton_markers_match_opensim(opensim):
             v = ms.get(name).getLocationInGround(state)
             np.testing.assert_allclose(sk.points_m[row, pi], [v.get(0), v.get(1), v.get(2)], atol=1e-9,
                                        err_msg=name)
+
+
+def test_a_demo_folder_needs_only_the_motion(tmp_path):
+    """An `imukin demo` folder holds two trials and one calibrated model: --motion alone picks the trial (it used
+    to ask "which one?" for the model too); with neither, the question names both trials."""
+    from imukin.errors import InputError
+    from imukin.report import find_results
+    for stem in ("ik_walk", "ik_sit_to_stand"):
+        (tmp_path / f"{stem}.mot").write_text("x")
+        (tmp_path / f"{stem}_orientationErrors.sto").write_text("x")
+    (tmp_path / "model_calibrated.osim").write_text("x")
+    inp = find_results(tmp_path, motion=tmp_path / "ik_walk.mot")
+    assert inp.motion == tmp_path / "ik_walk.mot" and inp.model == tmp_path / "model_calibrated.osim"
+    assert inp.errors == tmp_path / "ik_walk_orientationErrors.sto"
+    with pytest.raises(InputError, match=r"ik_sit_to_stand\.mot, ik_walk\.mot.*which one"):
+        find_results(tmp_path)

@@ -52,7 +52,7 @@ def run(a) -> list[str]:
     if a.model and a.motion:
         inp = ReportInputs(model=Path(a.model), motion=Path(a.motion))
     elif a.results is not None:
-        inp = find_results(a.results, chain=a.chain)
+        inp = find_results(a.results, chain=a.chain, motion=a.motion, model=a.model)
         if a.model:
             inp.model = Path(a.model)
         if a.motion:

@@ -263,6 +263,9 @@ def _validation(page: _Page, motion: Path, reference: Path, model, lines: list[s
     res = compare(motion, reference, model=model, **(kw or {}))
     rows, parts = [], []
     st = _step(res.time_s.size, PLOT_MAX_POINTS)
+    # a coordinate the test holds constant (IMU IK leaves the pelvis translations at their defaults) was not
+    # estimated: its "error" is the reference's own motion, named as such and kept out of the headline
+    fixed = {c.name for k, c in enumerate(res.coordinates) if np.nanmax(res.test[:, k]) == np.nanmin(res.test[:, k])}
     for k, c in enumerate(res.coordinates):
         rows.append([c.name, c.unit, c.n_frames, _fmt(c.rmse), _fmt(c.bias), _fmt(c.max_abs), _fmt(c.pearson_r, 3),
                      _fmt(c.r2, 3), f"{_fmt(c.loa_low)} … {_fmt(c.loa_high)}"])
@@ -276,14 +279,22 @@ def _validation(page: _Page, motion: Path, reference: Path, model, lines: list[s
                               {"title": {"text": f"{c.name}: Bland–Altman", "font": {"size": 12}}, "shapes": shapes,
                                "xaxis": {"title": {"text": f"mean [{c.unit}]"}},
                                "yaxis": {"title": {"text": f"test − reference [{c.unit}]"}}, "height": 260}))
-    if res.coordinates:
-        worst = max(res.coordinates, key=lambda c: c.rmse if math.isfinite(c.rmse) else -1)
-        lines.append(f"against {reference.name}: largest RMSE {worst.rmse:.2f} {worst.unit} ({worst.name})")
+    for unit in sorted({c.unit for c in res.coordinates}):
+        est = [c for c in res.coordinates if c.unit == unit and c.name not in fixed and math.isfinite(c.rmse)]
+        if est:
+            worst = max(est, key=lambda c: c.rmse)
+            lines.append(f"against {reference.name}: largest RMSE {worst.rmse:.2f} {worst.unit} ({worst.name}, of "
+                         f"{len(est)} estimated {unit} coordinate(s))")
+    if fixed:
+        lines.append(f"against {reference.name}: {len(fixed)} coordinate(s) constant in the test, not estimated "
+                     f"and not scored: {', '.join(sorted(fixed))}")
     src = (f" The settings of {html.escape(str(source))} (imukin validate)." if source is not None else "")
     head = (f"<p>Test {html.escape(Path(res.test_name).name)} against reference "
             f"{html.escape(Path(res.reference_name).name)}; sync {res.sync} (lag {res.lag_s:+.3f} s), "
             f"offset {res.offset}. {html.escape(res.resampling)}.{src}</p>")
-    notes = "".join(f"<li>{html.escape(n)}</li>" for n in res.notes)
+    extra = ([f"constant in the test, so not estimated (their differences are the reference's own motion; left "
+              f"out of the summary): {', '.join(sorted(fixed))}"] if fixed else [])
+    notes = "".join(f"<li>{html.escape(n)}</li>" for n in list(res.notes) + extra)
     return head + (f"<ul>{notes}</ul>" if notes else "") + _table(
         ["coordinate", "unit", "frames", "RMSE", "bias", "max |diff|", "r", "R²", "95 % limits of agreement"],
         rows) + '<div class="grid">' + "".join(parts) + "</div>"

@@ -131,7 +131,7 @@ def _validation(folder: Path, motion: Path) -> Path | None:
     return None
 
 
-def find_results(folder, chain: str = "auto") -> ReportInputs:
+def find_results(folder, chain: str = "auto", *, motion=None, model=None) -> ReportInputs:
     """The trial files of an ``imukin run``, ``imukin demo`` or ``imukin opensim pipeline`` output folder.
 
     With ``imukin-run.json``: the stages' outputs it records: the IMU chain's calibration and IK, or (no IMU
@@ -139,6 +139,8 @@ def find_results(folder, chain: str = "auto") -> ReportInputs:
     ``*.mot`` that has an ``<stem>_orientationErrors.sto`` beside it (what ``imukin ik`` writes) and the one
     ``*_calibrated.osim``. A folder with neither is refused, naming what was looked for. An ``imukin
     validate`` result (``comparison.json``, in the folder or a subfolder) of the motion is picked up.
+    ``motion`` / ``model``: the one to take where a folder without a record holds several (an ``imukin demo``
+    folder has a walking and a sit-to-stand trial).
     """
     if chain not in ("auto", "imu", "markers"):
         raise InputError(f"chain '{chain}' is not one of auto, imu, markers")
@@ -155,14 +157,18 @@ def find_results(folder, chain: str = "auto") -> ReportInputs:
         raise InputError(f"has no {RUN_RECORD} of an optical chain", path=folder,
                          hint="give an `imukin opensim pipeline` output folder")
     else:
-        inp = _imu_from_files(folder)
+        inp = _imu_from_files(folder, motion, model)
     inp.validation = _validation(folder, inp.motion)
     return inp
 
 
-def _imu_from_files(folder: Path) -> ReportInputs:
+def _imu_from_files(folder: Path, motion=None, model=None) -> ReportInputs:
     mots = sorted(p for p in folder.glob("*.mot") if (folder / (p.stem + ERRORS_SUFFIX)).is_file())
     osims = sorted(folder.glob("*_calibrated.osim"))
+    if motion is not None:
+        mots = [Path(motion)]
+    if model is not None:
+        osims = [Path(model)]
     if not mots or not osims:
         raise InputError(f"holds no imukin results: no {RUN_RECORD}, and no .mot with its {ERRORS_SUFFIX} "
                          "beside it and *_calibrated.osim", path=folder,
@@ -171,4 +177,5 @@ def _imu_from_files(folder: Path) -> ReportInputs:
         raise InputError(f"holds {len(mots)} IK results ({', '.join(p.name for p in mots)}) and {len(osims)} "
                          f"calibrated models ({', '.join(p.name for p in osims)}): which one?", path=folder,
                          hint="name them with --motion and --model")
-    return ReportInputs(model=osims[0], motion=mots[0], errors=folder / (mots[0].stem + ERRORS_SUFFIX))
+    err = mots[0].with_name(mots[0].stem + ERRORS_SUFFIX)
+    return ReportInputs(model=osims[0], motion=mots[0], errors=err if err.is_file() else None)
