@@ -829,3 +829,17 @@ def test_scale_solver_option_is_recorded(tmp_path, capsys):
     with pytest.raises(ConfigError, match="MarkerPlacer solver must be one of opensim, exact"):
         run_scale_setup(setup, solver="lbfgs")
     _only_inputs(tmp_path / "c")
+
+
+def test_results_dir_takes_every_output_and_a_clash_names_the_way_out(tmp_path, capsys):
+    """--results-dir DIR writes every output the setup names into DIR under its own name (the setup's folder is
+    left as it was); run again, the clash is refused with advice that works (-o alone moves only the model)."""
+    setup = _write_setup(tmp_path / "s")
+    rc, out, err = _cli(["opensim", "scale", setup, "--results-dir", tmp_path / "res"], capsys)
+    assert rc == 0, err
+    made = sorted(p.name for p in (tmp_path / "res").iterdir())
+    assert made == sorted(["subject01_simbody.osim", "subject01_scaleSet_applied.xml", "subject01_static_output.mot",
+                           "subject01_markers_placed.xml", "subject01_scaledOnly.osim"]), made
+    _only_inputs(tmp_path / "s")
+    rc, out, err = _cli(["opensim", "scale", setup, "--results-dir", tmp_path / "res"], capsys)
+    assert rc == 2 and "--results-dir" in _error_line(err) + err

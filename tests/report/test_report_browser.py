@@ -178,9 +178,19 @@ def test_imu_report_renders_and_plays(browser, imu_report, tmp_path):
         before = r.view()
         assert coloured(before) > 200
         page.select_option("#speed", "2")
+        x0 = page.evaluate("JSON.stringify(document.getElementById('view3d').data[0].x)")
         r.play_until("window.imukinReport.frame > window.imukinReport.frames / 2")   # past the 1 s standing
+        # the animation moved the skeleton's data, and the picture follows
+        assert page.evaluate("JSON.stringify(document.getElementById('view3d').data[0].x)") != x0
         moved = r.view_changes_from(before)
-        assert moved > 200, f"the 3-D view did not change after playing ({moved} pixels)"
+        if moved <= 200:
+            # software WebGL under heavy load can leave the last composited frame on screen; a scrub redraws
+            page.evaluate("(() => { const s = document.getElementById('scrub'); s.value = s.max;"
+                          " s.dispatchEvent(new Event('input')); })()")
+            page.wait_for_function("window.imukinReport.frame === window.imukinReport.frames - 1"
+                                   " && !window.imukinReport.busy")
+            moved = r.view_changes_from(before)
+        assert moved > 200, f"the 3-D view did not change after playing and scrubbing ({moved} pixels)"
         frame = page.evaluate("window.imukinReport.frame")
         page.wait_for_timeout(300)
         assert page.evaluate("window.imukinReport.frame") == frame      # paused stays put

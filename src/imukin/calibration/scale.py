@@ -533,14 +533,16 @@ def _marker_set_text(markers: list[Marker]) -> str:
 
 # ------------------------------------------------------------------------------------------------ the tool
 def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | None = None, overwrite: bool = False,
-                    *, write: bool = True, progress=None, solver: str = "opensim") -> ScaleRunResult:
+                    *, write: bool = True, progress=None, solver: str = "opensim",
+                    results_dir: str | os.PathLike | None = None) -> ScaleRunResult:
     """Run an OpenSim Scale setup file (see the module docstring). ``output`` replaces the final model file
     (the MarkerPlacer's ``output_model_file`` when it runs, else the ModelScaler's). Every output is checked
     before anything is written and all are written together, or none. ``setup_path`` may be a
     :class:`ScaleSetup` already read (e.g. with its marker files or outputs replaced). ``progress``: a
     reporter with a ``phase(text)`` method (the CLI's), told each step (load, scale, place markers, write).
     ``solver``: MarkerPlacer's static pose by OpenSim's own solve, stopping where OpenSim stops ("opensim", the
-    default: OpenSim's scaled model), or at the minimum of its cost ("exact")."""
+    default: OpenSim's scaled model), or at the minimum of its cost ("exact"). ``results_dir``: every output
+    the setup names is written there under its own file name (``output`` still names the final model)."""
     if solver not in PLACER_SOLVERS:
         raise ConfigError(f"MarkerPlacer solver must be one of {', '.join(PLACER_SOLVERS)}, not {solver!r}")
 
@@ -578,10 +580,14 @@ def run_scale_setup(setup_path: str | os.PathLike, output: str | os.PathLike | N
                      ("marker_set", pl.output_marker_file)):
             if p:
                 outs[k] = p
+    if results_dir is not None:
+        outs = {k: Path(results_dir) / Path(p).name for k, p in outs.items()}
     if output is not None:
         outs["placed_model" if run_placer else "scaled_model"] = Path(output)
     if write:
-        check_outputs(list(outs.values()), overwrite=overwrite)
+        check_outputs(list(outs.values()), overwrite=overwrite,
+                      hint="the setup names these outputs: write them elsewhere with --results-dir DIR (and -o for "
+                           "the model), or pass --overwrite")
         if not outs:
             warn("the setup names no output file (every output is Unassigned): nothing is written; pass -o for the "
                  "model")

@@ -17,7 +17,9 @@ def add_arguments(c) -> None:
                    "ModelScaler, MarkerPlacer); relative paths resolve against its folder, as in OpenSim")
     c.add_argument("-o", "--output", metavar="OSIM", help="the final model (default: the MarkerPlacer's "
                    "<output_model_file>, or the ModelScaler's when no markers are placed); the setup's other "
-                   "outputs are written as it names them")
+                   "outputs are written as it names them, or into --results-dir")
+    c.add_argument("--results-dir", metavar="DIR", help="folder for every output the setup names, each under its "
+                   "own file name (default: where the setup names them, relative to the setup file as in OpenSim)")
     c.add_argument("--solver", choices=("opensim", "exact"), default="opensim",
                    help="MarkerPlacer's static pose: opensim: OpenSim's own solve, stopping where OpenSim 4.6 stops "
                         "(accuracy 1e-4), so the placed markers are OpenSim's; exact: the exact minimum of its cost "
@@ -30,7 +32,7 @@ def add_arguments(c) -> None:
 def run(a) -> list[str]:
     from imukin.calibration.scale import run_scale_setup
     res = run_scale_setup(a.setup, a.output, overwrite=a.overwrite, progress=getattr(a, "progress", None),
-                          solver=a.solver)
+                          solver=a.solver, results_dir=a.results_dir)
     if a.json:
         return [json.dumps(res.to_dict())]
     return res.summary().splitlines()
