@@ -159,6 +159,12 @@ def test_bad_specs():
         live.parse_source("tcp://x:1")
     with pytest.raises(ConfigError, match="rate must be > 0"):
         live.parse_source("replay:x.sto@0")
+    with pytest.raises(ConfigError, match="port 0-65535"):          # was an OverflowError traceback
+        live.parse_source("udp://127.0.0.1:99999")
+    with pytest.raises(ConfigError, match="'fast' after '@' is not a number"):
+        live.parse_source("replay:x.sto@fast")
+    with pytest.raises(ConfigError, match="no file after 'replay:'"):
+        live.parse_source("replay:")
 
 
 def test_decode_rejects_wrong_version_and_sizes():

@@ -355,8 +355,8 @@ def parse_source(spec: str, *, input_kind: str = "auto", rate_hz=None, wait_s: f
     if spec.startswith("udp://"):
         host, _, port = spec[6:].rpartition(":")
         host = host[1:-1] if host.startswith("[") and host.endswith("]") else host   # [IPv6]:port
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT with a port 1-65535, e.g. "
+        if not host or not port.isdigit() or not 0 <= int(port) < 65536:   # 0: any free port (it is printed)
+            raise ConfigError(f"--source {spec!r}: expected udp://HOST:PORT with a port 0-65535, e.g. "
                               "udp://127.0.0.1:9000")
         return _UdpSource(host, int(port))
     if spec.startswith("lsl:"):
