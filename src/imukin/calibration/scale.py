@@ -332,6 +332,12 @@ def model_with_markers_tree(root: ET.Element, markers: list[Marker]) -> ET.Eleme
         ms = ET.SubElement(mel, "MarkerSet", name="markerset")
     for c in list(ms):
         ms.remove(c)
+    _fill_marker_set(ms, markers)
+    return out
+
+
+def _fill_marker_set(ms: ET.Element, markers: list[Marker]) -> None:
+    """A MarkerSet element's objects (OpenSim 4 layout: parent frame socket, location [m], fixed) and groups."""
     objs = ET.SubElement(ms, "objects")
     for m in markers:
         e = ET.SubElement(objs, "Marker", name=m.name)
@@ -339,7 +345,6 @@ def model_with_markers_tree(root: ET.Element, markers: list[Marker]) -> ET.Eleme
         ET.SubElement(e, "location").text = " ".join(repr(float(v)) for v in m.location_m)
         ET.SubElement(e, "fixed").text = "true" if m.fixed else "false"
     ET.SubElement(ms, "groups")
-    return out
 
 
 # ------------------------------------------------------------------------------------------ marker placer
@@ -519,14 +524,7 @@ def _motion_text(model: Model, root: ET.Element, q: np.ndarray, time_s: float) -
 
 def _marker_set_text(markers: list[Marker]) -> str:
     root = ET.Element("OpenSimDocument", Version="40600")
-    ms = ET.SubElement(root, "MarkerSet", name="markerset")
-    objs = ET.SubElement(ms, "objects")
-    for m in markers:
-        e = ET.SubElement(objs, "Marker", name=m.name)
-        ET.SubElement(e, "socket_parent_frame").text = m.frame
-        ET.SubElement(e, "location").text = " ".join(repr(float(v)) for v in m.location_m)
-        ET.SubElement(e, "fixed").text = "true" if m.fixed else "false"
-    ET.SubElement(ms, "groups")
+    _fill_marker_set(ET.SubElement(root, "MarkerSet", name="markerset"), markers)
     ET.indent(root, space="\t")
     return '<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
