@@ -115,8 +115,6 @@ class SensorHeadingRefinement:
 def _sensor_tree(model: Model, sensors: list[str]) -> dict:
     """{sensor: (parent sensor or None, number of rotational coordinates between them, joint names)}: each
     sensor's nearest instrumented ancestor body (a second sensor on the same body joins the first with 0)."""
-    from imukin.model.elements import OP_ROT
-    dep = {cp.dependent: cp.independent for cp in model.couplers}
     body_of = {s: s[:-4] for s in sensors}   # calibrate's rule: <body>_imu
     body_sensor: dict = {}
     for s in sensors:
@@ -127,24 +125,32 @@ def _sensor_tree(model: Model, sensors: list[str]) -> dict:
         if body_sensor[body] != s:
             out[s] = (body_sensor[body], 0, [])
             continue
-        i = model.frame_index(f"/bodyset/{body}")
-        coords: list[int] = []
-        parent = None
-        while i >= 0:
-            node = model.nodes[i]
-            if node.kind == "body" and node.body != body and node.body in body_sensor:
-                parent = body_sensor[node.body]
-                break
-            for op in node.ops:
-                if op.kind == OP_ROT and op.coord is not None and op.coord >= 0:
-                    c = int(op.coord)
-                    while c in dep:
-                        c = int(dep[c])
-                    if c not in coords:
-                        coords.append(c)
-            i = node.parent
+        parent, coords = _chain_to_parent(model, body, body_sensor)
         out[s] = (parent, len(coords), sorted({model.coordinates[c].joint for c in coords}))
     return out
+
+
+def _chain_to_parent(model: Model, body: str, body_sensor: dict, keep=None) -> tuple[str | None, list[int]]:
+    """Walking from ``body`` towards ground: the sensor of the first instrumented ancestor body (None when there
+    is none) and the independent rotational coordinates passed on the way (a coupler's dependent counted as
+    its independent; only those in ``keep`` when given), in the order met."""
+    from imukin.model.elements import OP_ROT
+    dep = {cp.dependent: cp.independent for cp in model.couplers}
+    i = model.frame_index(f"/bodyset/{body}")
+    coords: list[int] = []
+    while i >= 0:
+        node = model.nodes[i]
+        if node.kind == "body" and node.body != body and node.body in body_sensor:
+            return body_sensor[node.body], coords
+        for op in node.ops:
+            if op.kind == OP_ROT and op.coord is not None and op.coord >= 0:
+                c = int(op.coord)
+                while c in dep:
+                    c = int(dep[c])
+                if (keep is None or c in keep) and c not in coords:
+                    coords.append(c)
+        i = node.parent
+    return None, coords
 
 
 def _ground_orientations(table, settings, sensors, idx):

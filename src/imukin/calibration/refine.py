@@ -40,11 +40,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from imukin.calibration.heading import _chain_to_parent
 from imukin.calibration.placer import Calibration, apply_calibration
 from imukin.errors import InputError
 from imukin.io.table import ImuTable
 from imukin.model import Model
-from imukin.model.elements import OP_ROT
 from imukin.rotation import quat_to_matrix
 
 __all__ = ["RefineSettings", "SensorRefinement", "JointExcitation", "MovementRefinement", "refine_mountings"]
@@ -195,28 +195,12 @@ def _joint_groups(model: Model, sensors: list[str], free: set[int]) -> list[tupl
     body_sensor = {}
     for s in sensors:
         body_sensor.setdefault(model.nodes[model.frame_index(s)].body, s)
-    dep = {cp.dependent: cp.independent for cp in model.couplers}
     out = []
     for s in sensors:
         body = model.nodes[model.frame_index(s)].body
         if body_sensor[body] != s:
             continue   # a second sensor on the same body: it joins the first with 0 DOF (not refined here)
-        i = model.nodes[model.frame_index(s)].parent   # the body node
-        coords: list[int] = []
-        parent_sensor = None
-        while i >= 0:
-            node = model.nodes[i]
-            if node.kind == "body" and node.body != body and node.body in body_sensor:
-                parent_sensor = body_sensor[node.body]
-                break
-            for op in node.ops:
-                if op.kind == OP_ROT and op.coord is not None and op.coord >= 0:
-                    c = int(op.coord)
-                    while c in dep:
-                        c = int(dep[c])
-                    if c in free and c not in coords:
-                        coords.append(c)
-            i = node.parent
+        parent_sensor, coords = _chain_to_parent(model, body, body_sensor, keep=free)
         if parent_sensor is None or len(coords) >= 3:
             continue
         names = sorted({model.coordinates[c].joint for c in coords}) or [f"{body}"]
