@@ -17,26 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests._paths import ROOT, shared_dir
 
 
 def in_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
 
 
-def _shared_dir() -> Path:
-    """$IMUKIN_SHARED_DATA, else ``shared/data`` beside the clone (or beside a parent folder, so a git
-    worktree under e.g. /work/wt/NAME finds /work/shared/data); the default ../shared/data if none exists."""
-    env = os.environ.get("IMUKIN_SHARED_DATA")
-    if env:
-        return Path(env)
-    for d in ROOT.parents:
-        if (d / "shared" / "data").is_dir():
-            return d / "shared" / "data"
-    return ROOT.parent / "shared" / "data"
-
-
-SHARED = _shared_dir()
+SHARED = shared_dir()
 EXAMPLE = SHARED / "opensense_example"
 REFERENCE = SHARED / "opensense_reference"
 ORIENT = REFERENCE / "MT_012005D6_009-001_orientations.sto"

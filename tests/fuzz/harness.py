@@ -30,9 +30,10 @@ from typing import Callable
 import numpy as np
 
 from imukin.errors import InputError
+from tests._paths import shared_dir
 
 REPO = Path(__file__).resolve().parents[2]
-SHARED = REPO.parent / "shared" / "data"
+SHARED = shared_dir()
 EXAMPLE = SHARED / "opensense_example"
 REFERENCE = SHARED / "opensense_reference"
 
