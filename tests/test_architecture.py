@@ -21,7 +21,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 #: Lowest first; a module may import its own package and packages of its own or a lower layer.
 #: Keep in step with docs/architecture.md.
 LAYERS = (
-    ("imukin", "imukin.errors", "imukin.rotation"),
+    ("imukin", "imukin.errors", "imukin.rotation", "imukin.methods"),
     ("imukin.io",),
     ("imukin.model",),
     ("imukin.signal",),

@@ -171,8 +171,7 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
         raise ConfigError("[calibration] refine_window_s is set but refine = \"none\"", path=path,
                           line=_key_line(text, "refine_window_s"), hint="drop one of them")
     # settings that would otherwise fail only in their stage, after the earlier stages had written their files
-    from imukin.fusion.api import METHODS as FUSION_METHODS
-    from imukin.ik.estimators import METHODS as IK_METHODS
+    from imukin.methods import FUSION_METHODS, IK_ESTIMATORS as IK_METHODS
     for sec, key, allowed in (("ik", "method", (*IK_METHODS, "opensense")), ("fusion", "method", FUSION_METHODS)):
         v = cfg.get(sec, {}).get(key)
         if v is not None and v not in allowed:

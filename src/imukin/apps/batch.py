@@ -30,6 +30,7 @@ import io as _stdio
 import json
 import os
 import re
+import threading
 import time
 import tomllib
 import traceback
@@ -382,17 +383,21 @@ def _clean_temporaries(odir: Path) -> None:
 
 
 def _events(job: Job):
-    """A progress callback sending ``(key, phase, done, total)`` to the client, at most every 0.5 s."""
+    """A progress callback sending ``(key, phase, done, total)`` to the client: the job's first, then at most
+    one per 0.5 s."""
     try:
         from distributed import get_worker
         worker = get_worker()
     except (ImportError, ValueError):
         return lambda *a: None
-    last = [0.0]
+    # the first event says the job has started; after it, one per 0.5 s at most, and none at the end (the
+    # future's result says that). Every event passes through the scheduler and the client, which share the
+    # cores with the workers: a 0.3 s job used to send five
+    last = [-1.0]
 
     def send(phase: str, done: int = 0, total: int = 0):
         now = time.monotonic()
-        if now - last[0] >= 0.5 or done >= total > 0:
+        if now - last[0] >= 0.5:
             last[0] = now
             worker.log_event(_EVENTS, {"key": job.key, "phase": phase, "done": done, "total": total})
     return send
@@ -462,9 +467,10 @@ def _ik(job: Job, calibrated: str, odir: Path, prog: _Frames) -> dict:
         lines += _trial_report(job, calibrated, r.lines, odir)
     res = r.result
     e = np.degrees(res.errors_rad)
+    # the cohort curve is resampled here, on the worker, in parallel: after the last job the client only averages
     return {"frames": int(res.q.shape[0]), "duration_s": float(res.time_s[-1] - res.time_s[0]),
             "residual_deg": float(np.nanmean(np.sqrt(np.nanmean(e ** 2, axis=1)))),
-            "lines": lines + r.lines}
+            "curve": trial_curve(odir / f"ik_{job.name}.mot"), "lines": lines + r.lines}
 
 
 def _trial_report(job: Job, calibrated: str, ik_lines: list[str], odir: Path) -> list[str]:
@@ -663,19 +669,26 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
             _submit_and_wait(client, to_run, rows, progress, total)
             if stats is not None:
                 stats["worker_cpu_s"] = client.run(time.process_time)
+    except BaseException:
+        _close(client, cluster)   # an error or Ctrl-C: the workers are stopped before it propagates
+        raise
+    # every job has finished: the workers stop (processes exiting, mostly waiting) while the study table and the
+    # cohort are written here, on a core the workers no longer use
+    closer = threading.Thread(target=_close, args=(client, cluster), name="imukin-batch-close")
+    closer.start()
+    try:
+        ordered = [rows[j.key] for cal, trials in plan for j in (cal, *trials) if j.key in rows]
+        result = BatchResult(ordered)
+        result.outputs += _write_tables(out, ordered)
+        curves = cohort_curves(out, ordered)
+        for r in ordered:
+            r.pop("curve", None)
+        result.outputs += write_cohort(out, ordered, curves)
+        if report:
+            from imukin.apps.batch_report import write_cohort_report
+            result.outputs.append(write_cohort_report(out, ordered, curves, f"imukin batch: {study.name}"))
     finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    ordered = [rows[j.key] for cal, trials in plan for j in (cal, *trials) if j.key in rows]
-    result = BatchResult(ordered)
-    result.outputs += _write_tables(out, ordered)
-    curves = cohort_curves(out, ordered)
-    result.outputs += write_cohort(out, ordered, curves)
-    if report:
-        from imukin.apps.batch_report import write_cohort_report
-        result.outputs.append(write_cohort_report(out, ordered, curves, f"imukin batch: {study.name}"))
+        closer.join()
     n = {s: sum(r["status"] == s for r in ordered) for s in ("done", "skipped", "failed")}
     lines.append(f"{study.name}: {len(study.subjects)} subject(s), {total} job(s): {n['done']} run, "
                  f"{n['skipped']} skipped (unchanged), {n['failed']} failed")
@@ -684,6 +697,13 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
     lines += [f"-> {p}" for p in result.outputs]
     result.lines = lines
     return result
+
+
+def _close(client, cluster) -> None:
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def _submit_and_wait(client, to_run, rows, progress, total) -> None:
@@ -737,25 +757,34 @@ def _write_tables(out: Path, rows: list[dict]) -> list[Path]:
             atomic_write_text(out / "study.md", "\n".join(md) + "\n", overwrite=True)]
 
 
+def trial_curve(mot: Path, n_points: int = 101) -> tuple[list[str], np.ndarray]:
+    """(labels, (n_points, C) values as in the .mot) of one trial on 0-100 % of its duration."""
+    from imukin.io import read_mot
+    m = read_mot(mot)
+    t = (m.time_s - m.time_s[0]) / max(m.time_s[-1] - m.time_s[0], 1e-12)
+    u = np.linspace(0.0, 1.0, n_points)
+    return list(m.labels), np.column_stack([np.interp(u, t, m.values[:, k]) for k in range(len(m.labels))])
+
+
 def cohort_curves(out: Path, rows: list[dict], n_points: int = 101) -> dict[str, tuple[list[str], np.ndarray,
                                                                                        np.ndarray, int]]:
     """Per task: (coordinates, mean (n_points, C), SD (n_points, C), subjects) across subjects of each
     subject's mean curve, every trial on 0-100 % of its duration (values as in the .mot: deg, m)."""
-    from imukin.io import read_mot
     per: dict[str, dict[str, list[np.ndarray]]] = {}
     labels: dict[str, list[str]] = {}
-    u = np.linspace(0.0, 1.0, n_points)
     for r in rows:
         if r["kind"] != "trial" or r["status"] not in ("done", "skipped"):
             continue
-        m = read_mot(out / r["subject"] / r["trial"] / f"ik_{r['trial']}.mot")
+        # a job run now brings its curve; a skipped one (or another n_points) is read from its .mot
+        got = r.get("curve")
+        if got is None or len(got[1]) != n_points:
+            got = trial_curve(out / r["subject"] / r["trial"] / f"ik_{r['trial']}.mot", n_points)
+        lab, curve = got
         task = task_of(r["trial"])
-        t = (m.time_s - m.time_s[0]) / max(m.time_s[-1] - m.time_s[0], 1e-12)
-        labels.setdefault(task, m.labels)
-        if m.labels != labels[task]:
+        labels.setdefault(task, lab)
+        if lab != labels[task]:
             continue
-        curve = np.column_stack([np.interp(u, t, m.values[:, k]) for k in range(len(m.labels))])
-        per.setdefault(task, {}).setdefault(r["subject"], []).append(curve)
+        per.setdefault(task, {}).setdefault(r["subject"], []).append(np.asarray(curve))
     res = {}
     for task, subs in per.items():
         means = np.stack([np.mean(c, axis=0) for c in subs.values()])

@@ -36,6 +36,7 @@ from typing import Any, Callable
 import numpy as np
 
 from imukin.errors import InputError
+from imukin.methods import FUSION_METHODS
 from imukin.fusion.complementary import ComplementaryFilter, ComplementaryParams, run_complementary
 from imukin.fusion.ekf import EKFFilter, EKFParams, run_ekf
 from imukin.fusion.madgwick import MadgwickFilter, MadgwickParams, run_madgwick
@@ -46,8 +47,7 @@ from imukin.fusion.vqf_ref import VQF_NAMES, VQFParams, VQFStream, run_vqf, run_
 
 __all__ = ["FusionResult", "fuse", "stream", "METHODS", "params_class"]
 
-METHODS = ("vqf", "vqf-offline", "imukin", "imukin-offline", "madgwick", "mahony", "ekf", "complementary",
-           "strapdown")
+METHODS = FUSION_METHODS
 
 _GAP_HINT = "fill or interpolate the gaps first, e.g. with imukin.signal.fill_gaps"
 

@@ -31,12 +31,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from imukin.errors import InputError
+from imukin.methods import IK_ESTIMATORS
 from imukin.rotation import euler_to_matrix, matrix_to_euler, matrix_to_quat, quat_angle
 
 __all__ = ["JointModel", "EstimatorParams", "EstimateResult", "estimate", "METHODS", "quat_rmsd",
            "coords_to_matrix", "matrix_to_coords", "unconstrained_angles", "geodesic_deg"]
 
-METHODS = ("euler", "riemannian", "generalized", "exact")
+METHODS = IK_ESTIMATORS
 
 
 @dataclass
