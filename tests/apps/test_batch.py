@@ -124,8 +124,7 @@ def test_cohort_is_mean_and_sd_across_subjects(first_run):
     got_sd = np.array([float(r["knee_angle_r_sd"]) for r in rows])
     np.testing.assert_allclose(got_mean, np.mean(subj, axis=0), atol=1e-4)
     np.testing.assert_allclose(got_sd, np.std(subj, axis=0, ddof=1), atol=1e-4)
-    png = (out / "cohort_walk.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert not (out / "cohort_walk.png").exists()   # with the cohort report: its panels, no PNG
 
 
 def _cohort_data(page: str) -> dict:
@@ -272,6 +271,8 @@ def test_a_killed_worker_loses_nothing(study, tmp_path):
     st = [r["status"] for r in res.rows]
     assert set(st) <= {"done", "skipped"} and len(st) == 6 and st.count("skipped") <= 1, res.lines
     assert not list(out.rglob("*.html"))   # report=False: no trial report, no cohort report
+    png = (out / "cohort_walk.png").read_bytes()  # ... but the cohort's picture
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     for r in res.rows:
         rec = json.loads((out / r["subject"] / r["trial"] / TRIAL_RECORD).read_text())
         assert rec["status"] == "done"

@@ -18,7 +18,7 @@ Outputs of :func:`run_batch`: ``OUT/<subject>/calibration/`` (calibrated model),
 (``ik_<trial>.mot``, its ``_orientationErrors.sto``, the fused orientations when fused, the trial's
 ``report.html``), ``OUT/study.csv``
 and ``OUT/study.md`` (per subject and trial: status, frames, duration, mean IK residual, warnings, error),
-``OUT/cohort_<task>.csv`` / ``.png`` (mean ± SD across subjects per coordinate, on 0-100 % of the trial),
+``OUT/cohort_<task>.csv`` (and ``.png`` without the report) (mean ± SD across subjects per coordinate, on 0-100 % of the trial),
 ``OUT/cohort_report.html`` (those curves and the study table, self-contained HTML), ``OUT/imukin-batch.json``
 (the study's record).
 """
@@ -683,7 +683,9 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
         curves = cohort_curves(out, ordered)
         for r in ordered:
             r.pop("curve", None)
-        result.outputs += write_cohort(out, ordered, curves)
+        # the PNG only when there is no cohort report: the report draws the same panels (each saves as a PNG
+        # from its toolbar), and matplotlib's import and drawing were the longest step after the last job
+        result.outputs += write_cohort(out, ordered, curves, png=not report)
         if report:
             from imukin.apps.batch_report import write_cohort_report
             result.outputs.append(write_cohort_report(out, ordered, curves, f"imukin batch: {study.name}"))
@@ -793,11 +795,10 @@ def cohort_curves(out: Path, rows: list[dict], n_points: int = 101) -> dict[str,
     return res
 
 
-def write_cohort(out: Path, rows: list[dict], curves: dict | None = None) -> list[Path]:
-    """``cohort_<task>.csv`` (mean and SD per coordinate) and ``cohort_<task>.png`` (rotational coordinates
-    that move, mean ± SD band) for every task with trials. ``curves``: :func:`cohort_curves` (computed when
-    not given)."""
-    from matplotlib.figure import Figure   # lazy: slow to import; no pyplot
+def write_cohort(out: Path, rows: list[dict], curves: dict | None = None, png: bool = True) -> list[Path]:
+    """``cohort_<task>.csv`` (mean and SD per coordinate) and, with ``png``, ``cohort_<task>.png`` (rotational
+    coordinates that move, mean ± SD band) for every task with trials. ``curves``: :func:`cohort_curves`
+    (computed when not given)."""
     written = []
     for task, (labels, mean, sd, n) in (cohort_curves(out, rows) if curves is None else curves).items():
         buf = _stdio.StringIO()
@@ -808,8 +809,9 @@ def write_cohort(out: Path, rows: list[dict], curves: dict | None = None) -> lis
             w.writerow([f"{pct[i]:.1f}"] + [f"{v:.6g}" for k in range(len(labels)) for v in (mean[i, k], sd[i, k])])
         written.append(atomic_write_text(out / f"cohort_{task}.csv", buf.getvalue(), overwrite=True))
         show = [k for k, c in enumerate(labels) if not re.search(r"_t[xyz]$", c) and np.ptp(mean[:, k]) > 1.0]
-        if not show:
+        if not show or not png:
             continue
+        from matplotlib.figure import Figure   # lazy: slow to import; no pyplot
         ncol = 4
         nrow = -(-len(show) // ncol)
         fig = Figure(figsize=(3.2 * ncol, 2.4 * nrow))

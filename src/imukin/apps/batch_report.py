@@ -27,7 +27,7 @@ _DRAW = """(function () {
   "use strict";
   var D = JSON.parse(document.getElementById("cohort-data").textContent);
   Promise.all(D.figures.map(function (f) {
-    return Plotly.newPlot(f.id, f.data, f.layout, { displaylogo: false, responsive: true });
+    return Plotly.newPlot(f.id, f.data, f.layout, { displaylogo: false, responsive: true, toImageButtonOptions: { filename: f.id.replace("-", "_"), scale: 2 } });
   })).then(function () { document.body.dataset.ready = "1"; },
            function (e) { document.body.dataset.ready = "error"; console.error("cohort report: " + e); });
 })();"""
