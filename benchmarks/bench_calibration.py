@@ -1,6 +1,9 @@
 """Mis-posed calibration: static only, + heading refinement, + movement refinement, against OpenSense with its
 heading removed by hand; and the functional hinge axis of the real dual-IMU joint against the optical one.
 
+The last column is a bound, not a method: every leg sensor's mounting exact (fitted to the true poses), pelvis
+and torso static + heading; no refinement from the data can beat it (``leg_oracle``).
+
 Scenarios (tests/calibration/mispose.py): imukin's lower-limb model, every sensor mis-posed by MIS deg about a
 random axis during the static window (0-1.5 s), walking (8 s) or sit-to-stand, orientation noise 1 deg/axis,
 optionally each sensor's heading wandering by up to 3 deg (magnetic disturbance). Per coordinate RMSE [deg] over
@@ -28,10 +31,36 @@ import tests.calibration.mispose as M  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data" / "dual_imu_joint"
 METHODS = ("static", "static+heading", "static+heading+movement", "opensense-by-hand")
+BOUND = "bound: leg mountings exact"
+LEG_BODIES = ("femur", "tibia", "talus", "calcn", "toes")
+
+
+def leg_oracle(model, motion, table, cal):
+    """RMSE per coordinate when every leg sensor's mounting is the exact one (what the movement shows, fitted
+    to the true poses: more than any estimate from the data can know, since it includes each sensor's rotation
+    about its hinge axes) and the pelvis and torso sensors keep ``cal``'s (static + heading). A lower bound
+    on the error of any refinement of the leg mountings; the pelvis and torso mountings, joined to the rest
+    only through 3-DOF joints, are not observable from the movement at all."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from imukin.rotation import quat_to_matrix
+    from imukin.simulate.orientations import motion_to_q
+    mov = motion.time_s >= M.STATIC_S
+    q = motion_to_q(model, motion)[mov]
+    names = list(table.names)
+    Rb, _ = model.forward_kinematics(q, [cal.body_of[s] for s in names])
+    R_bs = dict(cal.R_body_sensor)
+    for k, s in enumerate(names):
+        if any(b in cal.body_of[s] for b in LEG_BODIES):
+            Rm = cal.data_rotation(s) @ quat_to_matrix(table.sensors[s].quat[mov])
+            R_bs[s] = Rotation.from_matrix(np.einsum("nji,njk->nik", Rb[:, k], Rm)).mean().as_matrix()
+    return M.rmse(M.solve(model, table, dataclasses.replace(cal, R_body_sensor=R_bs)), motion)
 
 
 def scenario(truth, model, motion, mis, mag, seeds):
-    acc = {m: [] for m in METHODS}
+    acc = {m: [] for m in (*METHODS, BOUND)}
     t = time.perf_counter()
     for seed in range(seeds):
         tab = M.data(truth, motion, mispose_deg=mis, seed=seed, mag_deg=mag)
@@ -39,18 +68,21 @@ def scenario(truth, model, motion, mis, mag, seeds):
         out = M.methods(model, truth, motion, tab, hand)
         for m in METHODS:
             acc[m].append(out[m][0])
+        acc[BOUND].append(leg_oracle(model, motion, tab, out["static+heading"][1]))
     return {m: np.mean(v, axis=0) for m, v in acc.items()}, (time.perf_counter() - t) / seeds
 
 
 def table(res, title):
     ref = res["opensense-by-hand"]
-    lines = [f"\n{title}\n", "| coordinate | " + " | ".join(METHODS) + " | movement - OpenSense |",
-             "|---|" + "---|" * (len(METHODS) + 1)]
+    cols = (*METHODS, BOUND)
+    lines = [f"\n{title}\n", "| coordinate | " + " | ".join(cols) + " | movement - OpenSense |",
+             "|---|" + "---|" * (len(cols) + 1)]
     for k, j in enumerate(M.JOINTS):
-        lines.append(f"| {j} | " + " | ".join(f"{res[m][k]:.2f}" for m in METHODS)
+        lines.append(f"| {j} | " + " | ".join(f"{res[m][k]:.2f}" for m in cols)
                      + f" | {res['static+heading+movement'][k] - ref[k]:+.2f} |")
-    lines.append("| **mean** | " + " | ".join(f"{res[m].mean():.3f}" for m in METHODS)
-                 + f" | ratio {res['static+heading+movement'].mean() / ref.mean():.3f} |")
+    lines.append("| **mean** | " + " | ".join(f"{res[m].mean():.3f}" for m in cols)
+                 + f" | ratio {res['static+heading+movement'].mean() / ref.mean():.3f} (bound "
+                   f"{res[BOUND].mean() / ref.mean():.3f}) |")
     return lines
 
 
