@@ -107,3 +107,17 @@ def test_opensense_calibrate_refuses_a_column_with_no_body_and_names_the_closest
     with pytest.raises(InputError, match=r"sensor 'tibia_R_imu': the model has no body 'tibia_R'; did you mean "
                                          r"'tibia_r_imu'\?"):
         calibrate(model, _renamed(table, "tibia_r_imu", "tibia_R_imu"), CalibrationSettings(SO))
+
+
+def test_cli_calibrate_warning_on_stderr_not_stdout(trial_dir, capsys):
+    """The dropped column's warning reaches the user on stderr; stdout holds only the summary (a pipe or a log
+    parser never takes a warning for a result)."""
+    d, table = trial_dir
+    write_sto(_renamed(table, "femur_r_imu", "femurr_imu"), d / "typo_cli.sto", overwrite=True)
+    capsys.readouterr()
+    code = main(["calibrate", "--model", str(d / "model.osim"), "--orientations", str(d / "typo_cli.sto"), "-o",
+                 str(d / "typo_cli.osim"), "--sensor-to-opensim", "-90", "0", "0"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "femurr_imu (closest valid name: femur_r_imu)" in err and "warning:" in err
+    assert "warning:" not in out and "femurr_imu" not in out and "calibrated" in out

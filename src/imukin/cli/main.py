@@ -665,6 +665,9 @@ def main(argv=None) -> int:
                     lines = args.func(args)
                 as_json = bool(getattr(args, "json", False))
                 con = _console()
+                if not as_json:   # every command's warnings on stderr; stdout holds only the summary
+                    from imukin.cli.streams import warnings_to_stderr
+                    lines = warnings_to_stderr(list(lines or []))
                 for line in lines or []:
                     if as_json:
                         print(line, flush=True)  # the JSON as is
