@@ -281,8 +281,11 @@ def test_a_killed_worker_loses_nothing(study, tmp_path):
     _no_temporaries(out)
 
 
-def test_ctrl_c_of_the_cli_then_resume(study, tmp_path):
+def test_ctrl_c_of_the_cli_then_resume(tmp_path):
     import psutil
+    # its own study, with enough jobs left after the first finished trial that the Ctrl-C lands while the
+    # batch runs even on a loaded machine (6 jobs of 0.2 s could all end between the check and the signal)
+    study = write_synthetic_study(tmp_path / "s", n_subjects=2, n_trials=4, walk_s=3.0, refine_heading=False)
     out = tmp_path / "o"
     env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
     # its own session and process group, Ctrl-C sent to the whole group: as a terminal does, so the local
@@ -291,10 +294,10 @@ def test_ctrl_c_of_the_cli_then_resume(study, tmp_path):
                              "--workers", "2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 300:   # wait for a finished trial and another one started, then Ctrl-C
+    while time.monotonic() - t0 < 300:   # wait for a finished trial, then Ctrl-C
         recs = [json.loads(p.read_text()) for p in out.glob(f"*/walk*/{TRIAL_RECORD}")] if out.exists() else []
         st = [r.get("status") for r in recs]
-        if ("done" in st and "started" in st) or proc.poll() is not None:
+        if "done" in st or proc.poll() is not None:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the batch ended before the Ctrl-C: the test did not test anything"
@@ -426,3 +429,26 @@ def test_progress_lines_when_stderr_is_not_a_terminal():
     assert all(is_progress_line(s) for s in lines[1:]), lines
     assert lines[2].startswith("imukin batch: 0/3 jobs, running S1/walk 100/500 frames, ")
     assert "running" not in lines[-1] and lines[-1].startswith("imukin batch: 3/3 jobs, ")
+
+
+def test_ctrl_c_while_the_cluster_closes_waits_for_it(study, tmp_path, monkeypatch):
+    """After the last job the cluster closes in a thread while the tables and cohort are written. A Ctrl-C then
+    (here: while waiting for the close) must still let the close finish before it propagates: left half-closed,
+    distributed's exit hook closed it again and printed a traceback (Python 3.11's Thread.join, interrupted,
+    also took the closing thread for stopped)."""
+    import threading
+
+    import imukin.apps.batch as B
+    real, seen = B._close, {}
+
+    def slow_close(client, cluster, closed=None):
+        seen["cluster"] = cluster
+        threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT)).start()   # the Ctrl-C, mid-close
+        time.sleep(2.0)
+        real(client, cluster, closed)
+
+    monkeypatch.setattr(B, "_close", slow_close)
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(study, tmp_path / "o", workers=1)
+    assert seen["cluster"].status.name == "closed"   # closed before the interrupt reached the caller
+    assert (tmp_path / "o" / "cohort_report.html").is_file()   # the tail was written (before the Ctrl-C)

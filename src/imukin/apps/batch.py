@@ -674,8 +674,8 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
         raise
     # every job has finished: the workers stop (processes exiting, mostly waiting) while the study table and the
     # cohort are written here, on a core the workers no longer use
-    closer = threading.Thread(target=_close, args=(client, cluster), name="imukin-batch-close")
-    closer.start()
+    closed = threading.Event()
+    threading.Thread(target=_close, args=(client, cluster, closed), name="imukin-batch-close", daemon=True).start()
     try:
         ordered = [rows[j.key] for cal, trials in plan for j in (cal, *trials) if j.key in rows]
         result = BatchResult(ordered)
@@ -690,7 +690,7 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
             from imukin.apps.batch_report import write_cohort_report
             result.outputs.append(write_cohort_report(out, ordered, curves, f"imukin batch: {study.name}"))
     finally:
-        closer.join()
+        _wait_closed(closed)
     n = {s: sum(r["status"] == s for r in ordered) for s in ("done", "skipped", "failed")}
     lines.append(f"{study.name}: {len(study.subjects)} subject(s), {total} job(s): {n['done']} run, "
                  f"{n['skipped']} skipped (unchanged), {n['failed']} failed")
@@ -701,11 +701,29 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
     return result
 
 
-def _close(client, cluster) -> None:
-    if client is not None:
-        client.close()
-    if cluster is not None:
-        cluster.close()
+def _close(client, cluster, closed: threading.Event | None = None) -> None:
+    try:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    finally:
+        if closed is not None:
+            closed.set()
+
+
+def _wait_closed(closed: threading.Event) -> None:
+    """Wait for the cluster to finish closing, even through a Ctrl-C (raised here afterwards): left half-closed,
+    distributed's exit hook closes it a second time and prints a traceback. (An Event, not Thread.join:
+    Python 3.11's join, interrupted, marks a running thread as stopped.)"""
+    interrupted = None
+    while not closed.is_set():
+        try:
+            closed.wait(0.1)
+        except KeyboardInterrupt as exc:
+            interrupted = exc
+    if interrupted is not None:
+        raise interrupted
 
 
 def _submit_and_wait(client, to_run, rows, progress, total) -> None:
