@@ -751,7 +751,15 @@ def _submit_and_wait(client, to_run, rows, progress, total) -> None:
                                  "duration_s": None, "residual_deg": None, "why": ""}
             progress("trials", job.key, len(rows), total)
     except BaseException:
+        # the workers wrote and recorded the finished jobs themselves: the CLI's list of files written here
+        # does not show them (counted before the cancel, which marks every future cancelled)
+        ran = sum(1 for f in futures if f.status in ("finished", "error"))
         client.cancel(futures, force=True)
+        add_interruption_hint(f"{ran} of {len(futures)} job(s) of this run had finished and are recorded; a job "
+                              "running at the interrupt is recorded if it still finished; a rerun skips every "
+                              "job recorded as done and does the others"
+                              + ("" if client.cluster is not None else "; jobs already running on the "
+                                 "scheduler's workers finish there, and record themselves when they do"))
         raise
 
 
