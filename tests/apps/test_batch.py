@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -307,6 +308,7 @@ def test_ctrl_c_of_the_cli_then_resume(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGINT, err
     assert "interrupted (SIGINT)" in err and "rerun `imukin batch" in err
+    assert re.search(r"\d+ of 10 job\(s\) of this run had finished and are recorded", err), err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     gone, alive = psutil.wait_procs(workers, timeout=30)
     assert not alive, f"worker processes left running: {alive}"
