@@ -75,6 +75,12 @@ SCHEMA = {
 }
 _STRINGS = re.compile(r'"(?:[^"\\\n]|\\.)*"|\'[^\'\n]*\'')
 REQUIRED = {"trial": ("model",)}
+#: [calibration] base_heading: the base IMU's axis that points along its body's heading (any case)
+BASE_HEADINGS = ("x", "-x", "y", "-y", "z", "-z")
+#: [calibration] heading: how the heading angle is measured (imukin.calibration.CalibrationSettings)
+HEADING_METHODS = ("horizontal", "opensense")
+#: [calibration] refine: the sensor mountings refined on the movement, or not (docs/calibration.md)
+REFINE_MODES = ("movement", "none")
 
 
 def load_config(path) -> dict:
@@ -159,17 +165,24 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
             raise ConfigError(f"[{sec}] {k} must be {n} numbers", path=path)
     if "trial" in cfg and "orientations" not in cfg["trial"] and "mapping" not in cfg["trial"]:
         raise ConfigError("[trial] orientations is required (or mapping, for a raw Xsens trial)", path=path)
+    # the calibration's enumerated settings (imukin.calibration.CalibrationSettings and native_calibrate check
+    # them too, but only when the calibration runs: after the fusion, or on every worker of a batch)
+    for key, allowed, fold in (("base_heading", BASE_HEADINGS, str.lower), ("heading", HEADING_METHODS, None),
+                               ("refine", REFINE_MODES, None)):
+        v = cfg.get("calibration", {}).get(key)
+        if v is not None and (fold(v) if fold else v) not in allowed:
+            near = difflib.get_close_matches(v, allowed, n=1)
+            raise ConfigError(f"[calibration] {key} = {v!r} is not one of {', '.join(map(repr, allowed))}", path=path,
+                              line=_key_line(text, key, "calibration"),
+                              hint=f"did you mean {near[0]!r}?" if near else None)
     ref = cfg.get("calibration", {}).get("refine")
-    if ref is not None and ref not in ("movement", "none"):
-        raise ConfigError(f"[calibration] refine = {ref!r} is not one of 'movement', 'none'", path=path,
-                          line=_key_line(text, "refine"))
     rw = cfg.get("calibration", {}).get("refine_window_s")
     if rw is not None and not rw[0] < rw[1]:
         raise ConfigError(f"[calibration] refine_window_s = {rw!r}: t0 must be before t1 [s]", path=path,
-                          line=_key_line(text, "refine_window_s"))
+                          line=_key_line(text, "refine_window_s", "calibration"))
     if rw is not None and ref == "none":
         raise ConfigError("[calibration] refine_window_s is set but refine = \"none\"", path=path,
-                          line=_key_line(text, "refine_window_s"), hint="drop one of them")
+                          line=_key_line(text, "refine_window_s", "calibration"), hint="drop one of them")
     # settings that would otherwise fail only in their stage, after the earlier stages had written their files
     from imukin.methods import FUSION_METHODS, IK_ESTIMATORS as IK_METHODS
     for sec, key, allowed in (("ik", "method", (*IK_METHODS, "opensense")), ("fusion", "method", FUSION_METHODS)):

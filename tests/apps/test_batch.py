@@ -21,7 +21,7 @@ import pytest
 from imukin.apps.batch import STUDY_RECORD, TRIAL_RECORD, load_study, run_batch, task_of
 from imukin.apps.batch_synth import write_synthetic_study
 from imukin.cli.main import is_progress_line
-from imukin.errors import ConfigError
+from imukin.errors import ConfigError, ImukinError
 from imukin.io import read_mot
 from tests.conftest import missing, require
 
@@ -389,6 +389,144 @@ def test_tree_discovery_names_stray_files(study, tmp_path):
         load_study(s2)
     assert "walking.sto: not named sub-01" in str(ei.value)
     assert "sub-02: no recordings found" in str(ei.value)
+
+
+def test_tree_recordings_beside_motion_are_problems(study, tmp_path):
+    """A recording at a subject's (or session's) own level, beside motion/ where none is read, was silently
+    dropped (exit 0, no trial); the same file inside motion/ was an error. Now each is listed, naming where it
+    goes; sidecars, the model and folders without recordings (truth/) are passed over."""
+    s2 = tmp_path / "s"
+    shutil.copytree(study, s2)
+    sub = s2 / "sub-01"
+    run1 = sub / "motion" / "sub-01_task-walk_run-01"
+    shutil.copytree(run1, sub / "sub-01_task-walk_run-03")                    # an export folder
+    shutil.copy(next(run1.glob("*_00B50001.txt")), sub / "sub-01_task-walk_run-04_tracksys-imu.txt")
+    (sub / "notes.txt").write_text("stray")
+    shutil.copytree(run1, sub / "extra")                                      # a folder of recordings
+    (sub / "sub-01_scans.tsv").write_text("x")                               # a sidecar: fine
+    (sub / "anat").mkdir()                                                    # another BIDS datatype: fine
+    # sessions: a recording beside a session's motion/, and a motion/ beside the session folders
+    ses = s2 / "sub-02" / "ses-pre"
+    shutil.move(s2 / "sub-02" / "motion", ses / "motion")
+    (s2 / "sub-02" / "motion").mkdir()
+    (s2 / "sub-02" / "motion" / "sub-02_task-walk_run-09.sto").write_text("x")
+    (ses / "sub-02_ses-pre_task-walk_run-05.sto").write_text("x")
+    with pytest.raises(ConfigError) as ei:
+        load_study(s2)
+    msg = str(ei.value)
+    assert "6 problem(s)" in msg, msg
+    for what in (f"{sub}/sub-01_task-walk_run-03: a recording beside motion/ is not read; recordings go in {sub}/motion/",
+                 f"{sub}/sub-01_task-walk_run-04_tracksys-imu.txt: a recording beside motion/",
+                 f"{sub}/notes.txt: a file beside motion/", f"{sub}/extra: a folder of recordings beside motion/",
+                 f"{ses}/sub-02_ses-pre_task-walk_run-05.sto: a recording beside motion/ is not read; recordings "
+                 f"go in {ses}/motion/",
+                 f"{s2}/sub-02/motion: a folder of recordings beside the session folders"):
+        assert what in msg, (what, msg)
+    assert "truth" not in msg and "scans" not in msg and "anat" not in msg
+    # the layout itself (sessions) is fine once the strays are gone
+    for p in (sub / "sub-01_task-walk_run-03", sub / "extra", s2 / "sub-02" / "motion"):
+        shutil.rmtree(p)
+    for p in (sub / "sub-01_task-walk_run-04_tracksys-imu.txt", sub / "notes.txt",
+              ses / "sub-02_ses-pre_task-walk_run-05.sto"):
+        p.unlink()
+    st = load_study(s2)
+    assert {s.name: sorted(s.trials) for s in st.subjects} == {"sub-01": ["walk_run-01", "walk_run-02"],
+                                                               "sub-02": ["walk_run-01", "walk_run-02"]}
+
+
+def test_bad_calibration_value_is_a_problem_before_running(study, tmp_path, capsys):
+    """[calibration] base_heading = "w": `imukin batch` started the cluster and failed every job; `imukin run`
+    failed in the calibration stage without a line, after the read stage had written its outputs and its record.
+    Both now name FILE:LINE before anything runs and write nothing."""
+    from imukin.cli.main import main
+    s2 = tmp_path / "s"
+    shutil.copytree(study, s2)
+    toml = s2 / "study.toml"
+    text = re.sub(r'base_heading = "[^"]*"', 'base_heading = "w"', toml.read_text())
+    toml.write_text(text)
+    line = next(i for i, s in enumerate(text.splitlines(), 1) if s.startswith("base_heading"))
+    out = tmp_path / "o"
+    assert main(["batch", str(s2), "-o", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"{toml}:{line}: [calibration] base_heading = 'w' is not one of 'x', '-x', 'y', '-y', 'z', '-z'" in err, err
+    assert "Traceback" not in err and not out.exists()
+    # imukin run on the calibration recording with the same [calibration]
+    static = s2 / "sub-01" / "motion" / "sub-01_task-static"
+    cfg = tmp_path / "run.toml"
+    cal = text.split("[calibration]")[1].split("[fusion]")[0]
+    cfg.write_text(f'[trial]\nmodel = "{s2}/sub-01/sub-01_model.osim"\norientations = "{static}"\n'
+                   f'mapping = "{next(static.glob("*mappings.xml"))}"\n\n[calibration]{cal}[fusion]\nmethod = "vqf"\n\n'
+                   f'[output]\ndir = "{tmp_path / "run"}"\n')
+    line = next(i for i, s in enumerate(cfg.read_text().splitlines(), 1) if s.startswith("base_heading"))
+    assert main(["run", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert f"{cfg}:{line}: [calibration] base_heading = 'w' is not one of" in err, err
+    assert not (tmp_path / "run").exists()
+    # the values the calibration itself accepts pass the check (any case, as it reads them), the others do not
+    from imukin.calibration import CalibrationSettings
+    from imukin.config import BASE_HEADINGS, HEADING_METHODS, check_config
+    base = {"trial": {"model": "m.osim", "orientations": "o.sto"}}
+    for v in (*BASE_HEADINGS, "Z", "-X"):
+        CalibrationSettings(base_heading_axis=v)
+        check_config({**base, "calibration": {"base_heading": v}}, cfg)
+    for h in HEADING_METHODS:
+        CalibrationSettings(heading=h)
+        check_config({**base, "calibration": {"heading": h}}, cfg)
+    for key, v in (("base_heading", "w"), ("base_heading", "+z"), ("heading", "Horizontal")):
+        with pytest.raises(ImukinError):
+            CalibrationSettings(**{"base_heading_axis" if key == "base_heading" else key: v})
+        with pytest.raises(ConfigError, match=rf"\[calibration\] {key} = '{re.escape(v)}' is not one of"):
+            check_config({**base, "calibration": {key: v}}, cfg)
+
+
+def test_rerun_without_then_with_report_rebuilds_the_trial_report(tmp_path):
+    """A run with reports, a settings change run with --no-report, then a run with reports: the last said
+    "0 run, 2 skipped" and kept the first run's report.html (500 frames) beside the current .mot (251): the
+    --no-report job had recorded every file of its folder as its outputs. A job now records only what it wrote
+    and removes its stale outputs; files it does not know are left and not recorded."""
+    s = write_synthetic_study(tmp_path / "R", n_subjects=1, n_trials=1, walk_s=3.0, refine_heading=False)
+    out = tmp_path / "Rout"
+    trial = out / "sub-01" / "walk_run-01"
+    run_batch(s, out, workers=1)
+    assert (trial / "report.html").is_file()
+    (s / "study.toml").write_text((s / "study.toml").read_text() + "\n[ik]\ntime_s = [0.5, 3.0]\n")
+    (trial / "notes.md").write_text("mine")
+    res = run_batch(s, out, workers=1, report=False)
+    assert [r["status"] for r in res.rows] == ["skipped", "done"], res.lines
+    assert not (trial / "report.html").exists()   # the earlier run's: removed, not adopted
+    rec = json.loads((trial / TRIAL_RECORD).read_text())
+    assert set(rec["outputs"]) == {"ik_walk_run-01.mot", "ik_walk_run-01_orientationErrors.sto",
+                                   "walk_run-01_orientations.sto"}, rec["outputs"]
+    assert (trial / "notes.md").read_text() == "mine"
+    res = run_batch(s, out, workers=1)
+    assert [r["status"] for r in res.rows] == ["skipped", "done"], res.lines
+    assert res.rows[1]["why"] == "report.html asked for, redone"
+    mot = read_mot(trial / "ik_walk_run-01.mot")
+    assert mot.time_s[0] == pytest.approx(0.5) and mot.time_s.size == 251
+    page = (trial / "report.html").read_text()
+    assert re.search(r" frames of (\d+)\.</p>", page).group(1) == str(mot.time_s.size)   # the 3-D view's frames
+    assert '"time_s": [0.5, 3.0]' in page.replace("&quot;", '"')   # the [ik] setting the report shows
+    assert "report.html" in json.loads((trial / TRIAL_RECORD).read_text())["outputs"]
+
+
+def test_study_outputs_of_the_other_report_mode_are_removed(first_run, study, tmp_path):
+    """--no-report after a run with the report left the earlier cohort_report.html standing as if current; a run
+    with the report after a --no-report one left cohort_<task>.png. Both are removed, and the summary says so
+    (every job skipped here: no cluster)."""
+    out0, _ = first_run
+    out = tmp_path / "o"
+    shutil.copytree(out0, out)
+    assert (out / "cohort_report.html").is_file() and not (out / "cohort_walk.png").exists()
+    res = run_batch(study, out, report=False)
+    assert {r["status"] for r in res.rows} == {"skipped"}
+    assert not (out / "cohort_report.html").exists() and (out / "cohort_walk.png").is_file()
+    assert any(s.startswith("removed cohort_report.html: batch's own cohort outputs of an earlier run")
+               for s in res.lines), res.lines
+    res = run_batch(study, out)
+    assert {r["status"] for r in res.rows} == {"skipped"}
+    assert (out / "cohort_report.html").is_file() and not (out / "cohort_walk.png").exists()
+    assert any(s.startswith("removed cohort_walk.png: ") for s in res.lines), res.lines
+    assert (out / "cohort_walk.csv").is_file()   # written by both
 
 
 def test_unreachable_scheduler_starts_nothing(study, tmp_path):

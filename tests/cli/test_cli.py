@@ -115,6 +115,9 @@ def test_run_config_rejects_unknown_keys(tmp_path):
     ("[fusion]", 'method = "madgwik"', ["c.toml:7", "[fusion] method = 'madgwik'", "did you mean 'madgwick'"]),
     ("[ik]", "time_s = [5, 2]", ["c.toml:7", "[ik] time_s", "t0 must be before t1"]),
     ("[calibration]", "static_window_s = [1.0, 1.0]", ["c.toml:7", "static_window_s", "t0 must be before t1"]),
+    ("[calibration]", 'base_heading = "w"', ["c.toml:7", "[calibration] base_heading = 'w' is not one of 'x', '-x'"]),
+    ("[calibration]", 'heading = "horizontl"', ["c.toml:7", "[calibration] heading = 'horizontl'",
+                                                "did you mean 'horizontal'"]),
 ])
 def test_run_config_checks_values_before_any_stage(tmp_path, section, text, expect):
     """A bad value in a later stage's section is one error with its line before anything runs: nothing written

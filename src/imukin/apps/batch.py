@@ -125,9 +125,11 @@ class BatchResult:
 
 # ---------------------------------------------------------------------------------------------- the study
 
-def _read_toml(path: Path) -> dict:
+def _read_toml(path: Path) -> tuple[dict, str]:
+    """(the parsed TOML, its text: line numbers for the errors)."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8").removeprefix("\ufeff"))
+        text = path.read_text(encoding="utf-8").removeprefix("\ufeff")
+        return tomllib.loads(text), text
     except OSError as exc:
         raise ConfigError(f"cannot be read ({exc.strerror})", path=path) from None
     except UnicodeDecodeError:
@@ -158,11 +160,11 @@ def load_study(path) -> Study:
     path = Path(path)
     if path.is_dir():
         toml = path / "study.toml"
-        cfg = _read_toml(toml) if toml.is_file() else {}
+        cfg, text = _read_toml(toml) if toml.is_file() else ({}, None)
         base, root = path, path
         where = toml if toml.is_file() else path
     elif path.is_file():
-        cfg, base, where = _read_toml(path), path.parent, path
+        (cfg, text), base, where = _read_toml(path), path.parent, path
         root = None
     else:
         raise ConfigError("study file or folder not found", path=path)
@@ -179,9 +181,9 @@ def load_study(path) -> Study:
     # the pipeline settings: exactly imukin run's schema and checks (a stand-in [trial] names the study)
     try:
         check_config({"trial": {"model": str(where), "orientations": str(where), **({"rate_hz": rate} if rate else {})},
-                      **{k: dict(v) if isinstance(v, dict) else v for k, v in settings.items()}}, where)
-    except ConfigError as exc:
-        problems.append(exc.message + (f" ({exc.hint})" if exc.hint else ""))
+                      **{k: dict(v) if isinstance(v, dict) else v for k, v in settings.items()}}, where, text)
+    except ConfigError as exc:   # FILE:LINE of the setting when known
+        problems.append((f"{where}:{exc.line}: " if exc.line else "") + exc.message + (f" ({exc.hint})" if exc.hint else ""))
     default_model = rel(st["model"]) if "model" in st else None
     default_cal = st.get("calibration")
     subjects: list[Subject] = []
@@ -262,6 +264,30 @@ def _single_model(root: Path, problems: list[str]) -> Path | None:
     return None
 
 
+#: BIDS datatype folders other than motion/ (a subject's MRI, EEG, ...): part of a BIDS tree, not read
+_BIDS_DATATYPES = {"anat", "func", "dwi", "fmap", "perf", "meg", "eeg", "ieeg", "beh", "pet", "micr", "nirs", "mrs"}
+
+
+def _strays(folder: Path, goes: str, problems: list[str], sessions: bool = False) -> None:
+    """What could be a recording at ``folder``'s own level, where none is read (a subject or session whose
+    recordings are in its motion/, or a subject with sessions): a .sto, .csv or .txt file, a folder named like a
+    recording or holding such files (an export folder). Each is a problem saying where recordings go (``goes``).
+    Passed over, as in motion/: other files (sidecars, models, notes), other folders (a ``truth/`` of .mot and
+    .osim files), motion/ (or, with ``sessions``, ses-<label>/) and the other BIDS datatype folders."""
+    for p in sorted(folder.iterdir()):
+        if p.name.startswith(".") or (p.is_file() and p.suffix.lower() not in _DATA_SUFFIXES):
+            continue
+        named = _BIDS.match(p.stem if p.is_file() else p.name) is not None
+        if p.is_dir() and (p.name in _BIDS_DATATYPES or (p.name.startswith("ses-") if sessions else p.name == "motion")
+                           or not (named or any(q.is_file() and q.suffix.lower() in _DATA_SUFFIXES
+                                                for q in p.iterdir()))):
+            continue
+        problems.append(f"{p}: {'a recording' if named else 'a folder of recordings' if p.is_dir() else 'a file'} "
+                        f"beside {'the session folders' if sessions else 'motion/'} is not read; recordings go in "
+                        f"{goes}, named sub-<label>[_ses-<label>]_task-<task>[_run-<n>][_...]: move it there or out "
+                        "of the subject folder")
+
+
 def discover_tree(root, problems: list[str] | None = None) -> dict[str, tuple[Path | None, dict[str, Path]]]:
     """Subjects and trials of a BIDS-motion-like tree: ``sub-<label>/[ses-<label>/]motion/`` (or the
     subject folder itself) holding ``sub-<label>[_ses-<label>]_task-<task>[_run-<n>][_...]`` recordings:
@@ -273,10 +299,14 @@ def discover_tree(root, problems: list[str] | None = None) -> dict[str, tuple[Pa
     out: dict[str, tuple[Path | None, dict[str, Path]]] = {}
     for sub in sorted(p for p in root.iterdir() if p.is_dir() and p.name.startswith("sub-")):
         label = sub.name[4:]
-        sessions = sorted(p for p in sub.iterdir() if p.is_dir() and p.name.startswith("ses-")) or [sub]
+        sessions = sorted(p for p in sub.iterdir() if p.is_dir() and p.name.startswith("ses-"))
+        if sessions:
+            _strays(sub, f"{sub}/ses-<label>/motion/", problems, sessions=True)
         trials: dict[str, Path] = {}
-        for ses in sessions:
+        for ses in sessions or [sub]:
             folder = ses / "motion" if (ses / "motion").is_dir() else ses
+            if folder != ses:
+                _strays(ses, f"{folder}/", problems)
             for p in sorted(folder.iterdir()):
                 if p.name.startswith(".") or (p.is_file() and p.suffix.lower() not in _DATA_SUFFIXES):
                     continue   # sidecars (.json, .tsv) and models
@@ -487,6 +517,39 @@ def _trial_report(job: Job, calibrated: str, ik_lines: list[str], odir: Path) ->
     return []
 
 
+def _file_signatures(odir: Path) -> dict[str, tuple[int, int, int, int]]:
+    """{name: (inode, mtime ns, ctime ns, size)} of the files in a job folder (its record and hidden temporaries
+    aside): a file written since (an atomic write renames a new inode into place) has another signature."""
+    sig = {}
+    for p in sorted(odir.iterdir()):
+        if p.is_file() and not p.name.startswith(".") and p.name != TRIAL_RECORD:
+            st = p.stat()
+            sig[p.name] = (st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size)
+    return sig
+
+
+def _writes(job: Job, name: str) -> bool:
+    """Whether a job of ``job``'s kind writes a file of this name under some settings (a report, a fusion, another
+    model's calibration): such a file in its folder that the current run did not write is a stale output."""
+    if job.kind == "calibration":
+        return name.endswith("_calibrated.osim") or name == f"{job.name}_orientations.sto"
+    return name in (f"ik_{job.name}.mot", f"ik_{job.name}_orientationErrors.sto", f"{job.name}_orientations.sto",
+                    REPORT)
+
+
+def _own_outputs(job: Job, odir: Path, before: dict) -> dict[str, str]:
+    """{name: SHA-256} of the files this run of ``job`` wrote (new, or replaced since ``before``,
+    :func:`_file_signatures` taken before it ran): only those are recorded. A file an earlier run of the job
+    wrote and this one did not (its report.html before a --no-report run, its fused orientations before the
+    fusion was dropped) would be adopted as current: it is removed. Other files, unknown to the job, are left
+    and not recorded."""
+    now = _file_signatures(odir)
+    for name in now:
+        if before.get(name) == now[name] and _writes(job, name):
+            (odir / name).unlink(missing_ok=True)
+    return {name: file_digest(odir / name) for name in now if before.get(name) != now[name]}
+
+
 def run_job(job: Job, cal: dict | None = None) -> dict:
     """Run one job where it stands (on a worker, or in-process); never raises for the job's own failure.
 
@@ -517,6 +580,7 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
         base = {"version": _RECORD_VERSION, "job": job.key, "kind": job.kind, "inputs": inputs, "settings": sdig}
         atomic_write_text(_record_path(job), json.dumps({**base, "status": "started"}, indent=1) + "\n", overwrite=True)
         prog = _Frames(_events(job))
+        before = _file_signatures(odir)   # what earlier runs left: never adopted as this run's outputs
         t0, c0 = time.perf_counter(), time.thread_time()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -526,8 +590,7 @@ def run_job(job: Job, cal: dict | None = None) -> dict:
                                               if s.startswith("warning")]))
         row.update(got, status="done", seconds=time.perf_counter() - t0, cpu_s=time.thread_time() - c0,
                    worker=os.getpid())
-        outputs = {p.name: file_digest(p) for p in sorted(odir.iterdir())
-                   if p.is_file() and not p.name.startswith(".") and p.name != TRIAL_RECORD}
+        outputs = _own_outputs(job, odir, before)
         kept = {**{k: row[k] for k in ("frames", "duration_s", "residual_deg", "warnings")},
                 **({"calibrated": Path(row["calibrated"]).name} if "calibrated" in row else {})}
         done = {**base, "status": "done", "outputs": outputs, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -691,6 +754,7 @@ def run_batch(study_path, output, *, scheduler: str | None = None, workers: int 
             result.outputs.append(write_cohort_report(out, ordered, curves, f"imukin batch: {study.name}"))
     finally:
         _wait_closed(closed)
+    lines += _remove_stale_study_outputs(out, result.outputs)
     n = {s: sum(r["status"] == s for r in ordered) for s in ("done", "skipped", "failed")}
     lines.append(f"{study.name}: {len(study.subjects)} subject(s), {total} job(s): {n['done']} run, "
                  f"{n['skipped']} skipped (unchanged), {n['failed']} failed")
@@ -819,6 +883,23 @@ def cohort_curves(out: Path, rows: list[dict], n_points: int = 101) -> dict[str,
         sd = means.std(axis=0, ddof=1) if len(means) > 1 else np.zeros_like(means[0])
         res[task] = (labels[task], means.mean(axis=0), sd, len(means))
     return res
+
+
+_COHORT_FILE = re.compile(r"cohort_[\w.-]+\.(csv|png)|cohort_report\.html")
+
+
+def _remove_stale_study_outputs(out: Path, written: list[Path]) -> list[str]:
+    """Remove batch's own derived files in ``out`` that this run did not write: an earlier run's
+    ``cohort_report.html`` (this run: --no-report), ``cohort_<task>.png`` (this run drew the report instead), a
+    ``cohort_<task>.csv`` of a task with no finished trial now. Left, they would stand beside the current ones as
+    if current. Returns the summary line naming them (none when nothing was removed)."""
+    keep = {Path(p).name for p in written}
+    gone = sorted(p.name for p in out.iterdir() if p.is_file() and _COHORT_FILE.fullmatch(p.name)
+                  and p.name not in keep)
+    for name in gone:
+        (out / name).unlink(missing_ok=True)
+    return [f"removed {', '.join(gone)}: batch's own cohort outputs of an earlier run, not written by this one "
+            "(left, they would stand as if current)"] if gone else []
 
 
 def write_cohort(out: Path, rows: list[dict], curves: dict | None = None, png: bool = True) -> list[Path]:
