@@ -527,6 +527,11 @@ def test_study_outputs_of_the_other_report_mode_are_removed(first_run, study, tm
     assert (out / "cohort_report.html").is_file() and not (out / "cohort_walk.png").exists()
     assert any(s.startswith("removed cohort_walk.png: ") for s in res.lines), res.lines
     assert (out / "cohort_walk.csv").is_file()   # written by both
+    # a PNG saved from the cohort report's toolbar has the same name, but it is the user's: kept
+    (out / "cohort_walk.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))
+    res = run_batch(study, out)
+    assert (out / "cohort_walk.png").read_bytes() == b"\x89PNG\r\n\x1a\n" + bytes(64)
+    assert not any(s.startswith("removed ") for s in res.lines), res.lines
 
 
 def test_unreachable_scheduler_starts_nothing(study, tmp_path):

@@ -888,6 +888,21 @@ def cohort_curves(out: Path, rows: list[dict], n_points: int = 101) -> dict[str,
 _COHORT_FILE = re.compile(r"cohort_[\w.-]+\.(csv|png)|cohort_report\.html")
 
 
+def _written_by_batch(p: Path) -> bool:
+    """Whether a cohort file is one batch wrote: its PNGs are matplotlib's (a PNG saved from the cohort report's
+    toolbar has the same name, cohort_<task>.png, and is the user's), its CSVs start with the percent column."""
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    if p.suffix == ".png":
+        return b"Software\x00Matplotlib" in head
+    if p.suffix == ".csv":
+        return head.startswith(b"percent,")
+    return True   # cohort_report.html
+
+
 def _remove_stale_study_outputs(out: Path, written: list[Path]) -> list[str]:
     """Remove batch's own derived files in ``out`` that this run did not write: an earlier run's
     ``cohort_report.html`` (this run: --no-report), ``cohort_<task>.png`` (this run drew the report instead), a
@@ -895,7 +910,7 @@ def _remove_stale_study_outputs(out: Path, written: list[Path]) -> list[str]:
     if current. Returns the summary line naming them (none when nothing was removed)."""
     keep = {Path(p).name for p in written}
     gone = sorted(p.name for p in out.iterdir() if p.is_file() and _COHORT_FILE.fullmatch(p.name)
-                  and p.name not in keep)
+                  and p.name not in keep and _written_by_batch(p))
     for name in gone:
         (out / name).unlink(missing_ok=True)
     return [f"removed {', '.join(gone)}: batch's own cohort outputs of an earlier run, not written by this one "
