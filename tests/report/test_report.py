@@ -353,3 +353,52 @@ def test_a_demo_folder_needs_only_the_motion(tmp_path):
     assert inp.errors == tmp_path / "ik_walk_orientationErrors.sto"
     with pytest.raises(InputError, match=r"ik_sit_to_stand\.mot, ik_walk\.mot.*which one"):
         find_results(tmp_path)
+
+
+# --- the static pose the calibration used, from the calibrated model's record --------------------------------
+
+@pytest.mark.parametrize("window", [(0.2, 0.7), None])
+def test_calibration_section_shows_the_static_window_used(run_dir, tmp_path, window, capsys):
+    from imukin.cli.main import main
+    from imukin.io import read_sto
+    from imukin.model import read_calibration_record
+    from imukin.report import ReportInputs, build_report
+    orient = run_dir / "sim" / "orientations.sto"
+    cal = tmp_path / "cal.osim"
+    argv = ["calibrate", "--model", str(run_dir / "model.osim"), "--orientations", str(orient), "--refine", "none",
+            "--no-refine-heading", "-o", str(cal)] + (["--static-window", *map(str, window)] if window else [])
+    assert main(argv) == 0
+    assert main(["ik", "--model", str(cal), "--orientations", str(orient), "-o", str(tmp_path / "ik.mot")]) == 0
+    capsys.readouterr()
+    t = read_sto(orient).time_s
+    rec = read_calibration_record(cal)["static"]
+    rep = build_report(ReportInputs(model=cal, motion=tmp_path / "ik.mot"))
+    sec = rep.html[rep.html.index('<section id="calibration">'):rep.html.index('<section id="provenance">')]
+    if window:
+        inside = t[(t >= window[0]) & (t <= window[1])]     # the samples of the file inside the window
+        assert rec == {"method": "window mean", "window_s": list(window), "n_samples": inside.size,
+                       "samples_s": [pytest.approx(inside[0], abs=1e-12), pytest.approx(inside[-1], abs=1e-12)]}
+        assert (f"static window</td><td>{window[0]:.3f} – {window[1]:.3f} s (mean of {inside.size} samples, "
+                f"{inside[0]:.3f} – {inside[-1]:.3f} s)") in sec
+        assert "first sample" not in sec
+    else:
+        assert rec["method"] == "first sample" and rec["window_s"] is None and rec["n_samples"] == 1
+        assert rec["samples_s"] == [pytest.approx(t[0], abs=1e-12)] * 2
+        assert f"static window</td><td>first sample (OpenSense), at {t[0]:.3f} s" in sec
+
+
+def test_a_record_without_the_static_window_still_reads(run_dir, tmp_path):
+    """Models calibrated before the record kept the static window: read as before, the report says so."""
+    from imukin.model import read_calibration_record
+    from imukin.report import ReportInputs, build_report
+    res = run_dir / "res"
+    text = (res / "model_calibrated.osim").read_text()
+    start = text.index("<!-- imukin-calibration")
+    end = text.index("-->", start)
+    rec = json.loads(text[start + len("<!-- imukin-calibration"):end].replace("-\\u002d", "--"))
+    assert rec.pop("static")["window_s"] == [0.0, 0.8]     # run.toml's static_window_s
+    body = json.dumps(rec).replace("--", "-\\u002d")
+    (tmp_path / "m.osim").write_text(text[:start] + "<!-- imukin-calibration " + body + " " + text[end:])
+    assert "static" not in read_calibration_record(tmp_path / "m.osim")
+    rep = build_report(ReportInputs(model=tmp_path / "m.osim", motion=res / "ik_orientations.mot"))
+    assert "static window</td><td>not recorded (calibrated before imukin recorded it" in rep.html

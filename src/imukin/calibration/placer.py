@@ -80,6 +80,11 @@ class Calibration:
     notes: list[str] = field(default_factory=list)
     sensor_heading_rad: dict[str, float] = field(default_factory=dict)
     refinement: dict | None = None   # what a movement refinement changed (MovementRefinement.record())
+    # the static pose used: the window asked for (t0, t1) [s], None for the first sample (OpenSense); the times
+    # [s] of the first and last sample it held (the same time twice for the first sample) and their count
+    static_window_s: tuple[float, float] | None = None
+    static_samples_s: tuple[float, float] | None = None
+    static_samples: int = 0
 
     def data_rotation(self, sensor: str) -> np.ndarray:
         """(3,3) rotation taking this sensor's data from its IMU world frame to model ground."""
@@ -228,7 +233,10 @@ def calibrate(model: Model, table: ImuTable, settings: CalibrationSettings | Non
     R_h = axis_rotation(_Y_AXIS, heading)
     R_bs = {s: Rbody[body_of[s]].T @ R_h @ Rg[s] for s in names}
     return Calibration(body_of, R_bs, heading, R_h @ R_so, tuple(st.sensor_to_opensim_rad), st.heading,
-                       st.base_imu, st.base_heading_axis, tilt, motion, notes, {s: sh[s] for s in names if s in sh})
+                       st.base_imu, st.base_heading_axis, tilt, motion, notes, {s: sh[s] for s in names if s in sh},
+                       static_window_s=None if st.static_window_s is None else tuple(map(float, st.static_window_s)),
+                       static_samples_s=(float(table.time_s[idx[0]]), float(table.time_s[idx[-1]])),
+                       static_samples=int(idx.size))
 
 
 def apply_calibration(model: Model, calibration: Calibration) -> Model:

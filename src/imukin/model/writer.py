@@ -77,6 +77,13 @@ def write_calibrated_osim(model: Model, calibration, path: str | os.PathLike, *,
            "R_world_to_ground": np.asarray(calibration.R_world_to_ground).tolist(),
            "sensor_heading_rad": {k: float(v) for k, v in getattr(calibration, "sensor_heading_rad", {}).items()},
            "source_model": str(src)}
+    if getattr(calibration, "static_samples", 0):
+        # the static pose the mountings came from (absent in records written before it was kept)
+        w = calibration.static_window_s
+        rec["static"] = {"method": "first sample" if w is None else "window mean",
+                         "window_s": None if w is None else [float(v) for v in w],
+                         "samples_s": [float(v) for v in calibration.static_samples_s],
+                         "n_samples": int(calibration.static_samples)}
     if getattr(calibration, "refinement", None):
         rec["refinement"] = calibration.refinement   # what the movement refined, by how much, why
     # "--" may not appear in an XML comment; it can only be inside a JSON string here, where \u002d reads back

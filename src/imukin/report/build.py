@@ -196,8 +196,7 @@ def _calibration(model_path: Path, model, cfg: dict, settings: dict) -> str:
               ("sensor to OpenSim (space-fixed XYZ)", "–" if s2o is None else
                ", ".join(f"{np.degrees(v):.1f}" for v in s2o) + " deg"),
               ("source model", rec.get("source_model", "–"))]
-        sw = (cfg.get("calibration") or {}).get("static_window_s", settings.get("static_window_s"))
-        kv.append(("static window", f"{sw[0]:.3f} – {sw[1]:.3f} s" if sw else "first sample (OpenSense)"))
+        kv.append(("static window", _static_text(rec.get("static"), cfg, settings)))
         for name, v in (rec.get("sensor_heading_rad") or {}).items():
             kv.append((f"heading of {name}", f"{np.degrees(v):.2f} deg"))
         out.append(_table(["", ""], [[k, v] for k, v in kv], "kv"))
@@ -212,6 +211,22 @@ def _calibration(model_path: Path, model, cfg: dict, settings: dict) -> str:
                (_table(["IMU", "body", "rotation (body-fixed XYZ) [deg]", "position [mm]"], rows) if rows
                 else "<p>No &lt;body&gt;_imu frames in the model.</p>"))
     return "".join(out)
+
+
+def _static_text(static: dict | None, cfg: dict, settings: dict) -> str:
+    """The static pose the calibration used: from its record; a record written before imukin kept it (no
+    ``static`` entry) falls back on the run's [calibration] static_window_s, else says it is not recorded."""
+    if isinstance(static, dict) and static.get("method"):
+        n = static.get("n_samples")
+        span = static.get("samples_s") or [math.nan, math.nan]
+        if static.get("window_s"):
+            w = static["window_s"]
+            return (f"{w[0]:.3f} – {w[1]:.3f} s (mean of {n} samples, {span[0]:.3f} – {span[1]:.3f} s)")
+        return f"first sample (OpenSense), at {span[0]:.3f} s"
+    sw = (cfg.get("calibration") or {}).get("static_window_s", settings.get("static_window_s"))
+    if sw:
+        return f"{sw[0]:.3f} – {sw[1]:.3f} s (from the run's settings)"
+    return "not recorded (calibrated before imukin recorded it; the default is the first sample)"
 
 
 def _refinement(ref: dict | None) -> str:
