@@ -15,6 +15,7 @@ End-to-end latency is measured per frame from the packet's arrival to the last s
 from __future__ import annotations
 
 import gc
+import signal
 import socket
 import struct
 import time
@@ -397,23 +398,27 @@ def _is_float(s: str) -> bool:
 # sinks
 # ------------------------------------------------------------------------------------------------------
 class _MotSink:
+    labels = None   # set by start(); a sink never started (a Ctrl-C at the announcement) writes nothing
+
     def __init__(self, path: Path, overwrite: bool):
-        check_outputs([path], overwrite=overwrite)
+        # live names its outputs with --out (it has no -o): the clash message says so
+        check_outputs([path], overwrite=overwrite, hint="pass --overwrite to replace it, or choose another --out")
         self.spec = str(path)
         self.path, self.overwrite = path, overwrite
-        self.rows: list[np.ndarray] = []
-        self.times: list[float] = []
+        self.frames: list[tuple[float, np.ndarray]] = []
 
     def start(self, labels):
         self.labels = labels
 
     def emit(self, seq, t, row):
-        self.times.append(t)
-        self.rows.append(row)
+        self.frames.append((t, row))   # one append: a Ctrl-C cannot leave a time without its row
 
     def close(self):
-        vals = np.array(self.rows).reshape(len(self.rows), len(self.labels))
-        write_mot(MotionTable(np.array(self.times), list(self.labels), vals, in_degrees=True, name=self.path.stem),
+        if self.labels is None:
+            return
+        times = np.array([t for t, _ in self.frames], float)
+        vals = np.array([r for _, r in self.frames]).reshape(len(self.frames), len(self.labels))
+        write_mot(MotionTable(times, list(self.labels), vals, in_degrees=True, name=self.path.stem),
                   self.path, overwrite=self.overwrite, extra_header={"imukin_mode": "live"})
 
 
@@ -469,7 +474,7 @@ class _LslSink:
         self.outlet.push_sample(row.astype(np.float32).tolist())
 
     def close(self):
-        del self.outlet
+        self.__dict__.pop("outlet", None)
 
 
 def _sink(spec: str, overwrite: bool):
@@ -529,6 +534,7 @@ class LiveStats:
     wall_s: float = 0.0
     stream_s: float = 0.0
     busy_wall_s: float = 0.0
+    interrupted: str = ""    # the signal that stopped the run ("SIGINT": Ctrl-C, "SIGTERM"), "" otherwise
     # per frame: latency, then the stages; preallocated and grown by doubling, so a frame adds no Python object
     # (nothing new for the garbage collector to sweep in a run of hours)
     _times: np.ndarray = field(default_factory=lambda: np.empty((8192, 1 + len(STAGES))), repr=False)
@@ -571,7 +577,9 @@ class LiveStats:
 
     def lines(self) -> list[str]:
         drops = ", ".join(f"{k} {v}" for k, v in self.dropouts.items() if v) or "none"
-        return [f"{self.frames} frames from {self.packets} packets in {self.wall_s:.2f} s "
+        stop = ([f"stopped by {self.interrupted}" + (" (Ctrl-C)" if self.interrupted == "SIGINT" else "")
+                 + ": the outputs hold every frame up to then"] if self.interrupted else [])
+        return stop + [f"{self.frames} frames from {self.packets} packets in {self.wall_s:.2f} s "
                 f"(stream {self.stream_s:.2f} s)",
                 f"latency arrival -> output: p50 {self.percentile_ms(50):.3f} ms, p99 {self.percentile_ms(99):.3f} ms, "
                 f"max {self.percentile_ms(100):.3f} ms",
@@ -799,7 +807,10 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
     """``imukin live``: run until the end packet, the idle timeout, ``settings.duration_s`` or Ctrl-C.
 
     out: sink specs (``udp://HOST:PORT``, ``lsl:NAME``, ``FILE.mot``); a .mot is written atomically at the end
-    (also after Ctrl-C). on_ready(address): called once the source listens (UDP: the bound address).
+    (also after Ctrl-C). A KeyboardInterrupt (Ctrl-C; the CLI turns SIGTERM into one with a ``signum``) once the
+    stream has started stops the loop like an end packet: the sinks are closed and the stats returned, with
+    ``stats.interrupted`` naming the signal; before the stream started it propagates (nothing to summarise).
+    on_ready(address): called once the source listens (UDP: the bound address).
     progress: the CLI's reporter; told each phase (warming up, waiting, streaming), never per frame.
 
     Everything slow happens before the source listens: the model, the compiled IK kernels, the fusion filter
@@ -815,10 +826,6 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
     phase(f"waiting for {source}")
     src = parse_source(source, input_kind=input_kind, rate_hz=rate_hz, wait_s=settings.wait_s)
     stats = runner.stats
-    t_last = None
-    t_first_data = None
-    t_first_arrival = None
-    seq = 0
     clock = time.perf_counter
     t_start = None
     try:
@@ -827,71 +834,12 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
         if on_ready is not None:
             on_ready(getattr(src, "address", None))
         t_start = clock()
-        while True:
-            now = clock()
-            if settings.duration_s is not None and now - t_start > settings.duration_s:
-                break
-            if t_last is not None and now - t_last > settings.idle_s:
-                break
-            if t_last is None and now - t_start > settings.wait_s:
-                raise InputError(f"no packet arrived from {source} within {settings.wait_s:g} s",
-                                 hint="start the sender and check its address (or wait longer: --wait-s)")
-            got = src.recv(0.1)
-            if got is None:
-                break
-            if got == b"":
-                continue
-            buf, arrival = got
-            t_last = arrival
-            stats.packets += 1
-            try:
-                p = decode(buf)
-            except PacketError:
-                stats.malformed += 1
-                continue
-            if p.kind == KIND_END:
-                if runner.started:
-                    break
-                continue
-            if p.kind == KIND_NAMES:
-                if int(p.ids[0]) not in _NVAL:
-                    stats.malformed += 1   # an output stream's announcement sent to an input: not data
-                elif not runner.started:
-                    labels = runner.start(p.names, p.rate_hz, int(p.ids[0]))
-                    for s in sinks:
-                        s.start(labels)
-                    phase(f"streaming from {source} (counts in the summary at the end)")
-                    t_last = clock()   # the set-up is not idle time
-                elif p.names != runner.names:
-                    stats.malformed += 1   # a different announcement mid-stream: ignored, counted
-                continue
+        try:
+            _loop(src, runner, sinks, stats, settings, source, phase, clock, t_start)
+        except KeyboardInterrupt as exc:
             if not runner.started:
-                stats.unannounced += 1
-                continue
-            t_dec = clock()
-            try:
-                row = runner.sample(p)
-            except Exception as exc:   # the loop must survive one bad sample; counted and the first one reported
-                stats.errors += 1
-                stats.first_error = stats.first_error or f"packet {p.seq}: {type(exc).__name__}: {exc}"
-                continue
-            if row is None:
-                continue
-            if t_first_data is None:
-                t_first_data, t_first_arrival = p.time_s, arrival
-            t_out = clock()
-            for s in sinks:
-                try:
-                    s.emit(seq, p.time_s, row)
-                except OSError as exc:   # e.g. a UDP receiver's ICMP "port unreachable": counted, the loop goes on
-                    stats.output_errors += 1
-                    stats.first_output_error = stats.first_output_error or f"{s.spec}: {exc}"
-            seq += 1
-            stats.frames += 1
-            stats.stream_s = p.time_s - t_first_data
-            done = clock()
-            stats.add_frame(done - arrival, t_dec - arrival, *runner.t_stage, done - t_out)
-            stats.busy_wall_s = done - t_first_arrival
+                raise
+            stats.interrupted = signal.Signals(getattr(exc, "signum", signal.SIGINT)).name
     finally:
         gc.unfreeze()
         src.close()
@@ -904,3 +852,76 @@ def run_live(source: str, model_path, *, out=(), predict=None, settings: LiveSet
                          f"({stats.packets} packets, {stats.unannounced} data packets before any names packet)",
                          hint="start the sender, check the port, and send the names packet first (docs/live.md)")
     return stats, runner.lines + stats.lines()
+
+
+def _loop(src, runner, sinks, stats, settings, source, phase, clock, t_start) -> None:
+    """The receive loop of :func:`run_live`, until the end packet, the idle timeout or the duration."""
+    t_last = None
+    t_first_data = None
+    t_first_arrival = None
+    seq = 0
+    while True:
+        now = clock()
+        if settings.duration_s is not None and now - t_start > settings.duration_s:
+            break
+        if t_last is not None and now - t_last > settings.idle_s:
+            break
+        if t_last is None and now - t_start > settings.wait_s:
+            raise InputError(f"no packet arrived from {source} within {settings.wait_s:g} s",
+                             hint="start the sender and check its address (or wait longer: --wait-s)")
+        got = src.recv(0.1)
+        if got is None:
+            break
+        if got == b"":
+            continue
+        buf, arrival = got
+        t_last = arrival
+        stats.packets += 1
+        try:
+            p = decode(buf)
+        except PacketError:
+            stats.malformed += 1
+            continue
+        if p.kind == KIND_END:
+            if runner.started:
+                break
+            continue
+        if p.kind == KIND_NAMES:
+            if int(p.ids[0]) not in _NVAL:
+                stats.malformed += 1   # an output stream's announcement sent to an input: not data
+            elif not runner.started:
+                labels = runner.start(p.names, p.rate_hz, int(p.ids[0]))
+                for s in sinks:
+                    s.start(labels)
+                phase(f"streaming from {source} (counts in the summary at the end)")
+                t_last = clock()   # the set-up is not idle time
+            elif p.names != runner.names:
+                stats.malformed += 1   # a different announcement mid-stream: ignored, counted
+            continue
+        if not runner.started:
+            stats.unannounced += 1
+            continue
+        t_dec = clock()
+        try:
+            row = runner.sample(p)
+        except Exception as exc:   # the loop must survive one bad sample; counted and the first one reported
+            stats.errors += 1
+            stats.first_error = stats.first_error or f"packet {p.seq}: {type(exc).__name__}: {exc}"
+            continue
+        if row is None:
+            continue
+        if t_first_data is None:
+            t_first_data, t_first_arrival = p.time_s, arrival
+        t_out = clock()
+        for s in sinks:
+            try:
+                s.emit(seq, p.time_s, row)
+            except OSError as exc:   # e.g. a UDP receiver's ICMP "port unreachable": counted, the loop goes on
+                stats.output_errors += 1
+                stats.first_output_error = stats.first_output_error or f"{s.spec}: {exc}"
+        seq += 1
+        stats.frames += 1
+        stats.stream_s = p.time_s - t_first_data
+        done = clock()
+        stats.add_frame(done - arrival, t_dec - arrival, *runner.t_stage, done - t_out)
+        stats.busy_wall_s = done - t_first_arrival

@@ -60,10 +60,15 @@ def run(a) -> list[str]:
     settings = LiveSettings(fusion_method=a.fusion, idle_s=a.idle_s, duration_s=a.duration, wait_s=a.wait_s)
     stats, lines = run_live(a.source, a.model, out=a.out, predict=a.predict, settings=settings,
                             overwrite=a.overwrite, input_kind=a.input, progress=getattr(a, "progress", None))
+    if stats.interrupted:
+        # stopped by Ctrl-C / SIGTERM: the summary and the outputs are complete, and the status says it was
+        # interrupted (128 + the signal's number, as every other command: 130 for Ctrl-C, 143 for SIGTERM)
+        import signal
+        a.exit_code = 128 + int(signal.Signals[stats.interrupted])
     if a.json:
         for line in lines:
             print(line, file=sys.stderr)
-        return [json.dumps({"frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
+        return [json.dumps({"interrupted": stats.interrupted or None, "frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
                             "late": stats.late, "malformed": stats.malformed, "unannounced": stats.unannounced,
                             "unsolved": stats.unsolved, "errors": stats.errors, "output_errors": stats.output_errors,
                             "dropouts": stats.dropouts,
