@@ -402,3 +402,72 @@ def test_a_record_without_the_static_window_still_reads(run_dir, tmp_path):
     assert "static" not in read_calibration_record(tmp_path / "m.osim")
     rep = build_report(ReportInputs(model=tmp_path / "m.osim", motion=res / "ik_orientations.mot"))
     assert "static window</td><td>not recorded (calibrated before imukin recorded it" in rep.html
+
+
+# --- an imukin batch trial folder ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def batch_out(tmp_path_factory) -> Path:
+    """``OUT`` of `imukin batch` on a synthetic study of 1 subject x 1 trial (no reports), beside its ``root``."""
+    from imukin.apps.batch import run_batch
+    from imukin.apps.batch_synth import write_synthetic_study
+    d = tmp_path_factory.mktemp("batchreport")
+    root = write_synthetic_study(d / "root", 1, 1)
+    res = run_batch(root, d / "out", workers=1, report=False)
+    assert not res.failed, res.failed
+    return d / "out"
+
+
+def _trial_dir(out: Path) -> Path:
+    (t,) = [p for p in (out / "sub-01").iterdir() if p.is_dir() and p.name != "calibration"]
+    return t
+
+
+def test_report_reads_a_batch_trial_folder(batch_out, tmp_path):
+    import tomllib
+
+    from imukin.apps.runrecord import file_digest
+    from imukin.report import find_results
+    from imukin.report.inputs import _digest
+    trial = _trial_dir(batch_out)
+    inp = find_results(trial)
+    (cal,) = (batch_out / "sub-01" / "calibration").glob("*_calibrated.osim")   # the layout docs/batch.md states
+    assert inp.model == cal and inp.motion == trial / f"ik_{trial.name}.mot"
+    assert inp.errors == trial / f"ik_{trial.name}_orientationErrors.sto"
+    study = batch_out.parent / "root" / "study.toml"
+    assert inp.config == study and inp.settings == {"study subject": "sub-01", "trial": trial.name}
+    assert _digest(cal) == file_digest(cal)       # the trial record's digest, computed as imukin batch does
+    out = tmp_path / "r.html"
+    code, so, e = cli("report", trial, "-o", out)
+    assert code == 0, e
+    html = out.read_text()
+    assert f"<title>imukin batch: sub-01/{trial.name}" in html
+    sec = html[html.index('<section id="calibration">'):html.index('<section id="provenance">')]
+    w = tomllib.loads(study.read_text())["calibration"]["static_window_s"]   # what the study asked for
+    assert f"static window</td><td>{w[0]:.3f} – {w[1]:.3f} s (mean of" in sec and "first sample" not in sec
+    assert "orientation-errors" in {f["id"] for f in page_data(html)["figures"]}
+
+
+def test_batch_folders_that_are_not_one_finished_trial(batch_out, tmp_path):
+    import shutil
+
+    from imukin.report import find_results
+    out = tmp_path / "out"
+    shutil.copytree(batch_out, out)
+    trial = _trial_dir(out)
+    with pytest.raises(InputError, match="an `imukin batch` output folder, not one trial's"):
+        find_results(out)
+    with pytest.raises(InputError, match="subject's calibration folder, not a trial's"):
+        find_results(out / "sub-01" / "calibration")
+    # the calibration redone since the trial ran: its model is not the one the IK used
+    (cal,) = (out / "sub-01" / "calibration").glob("*_calibrated.osim")
+    good = cal.read_text()
+    cal.write_text(good.replace("<Model", "<!-- edited -->\n<Model", 1))
+    with pytest.raises(InputError, match="changed since the trial sub-01/.* ran"):
+        find_results(trial)
+    assert find_results(trial, model=cal).model == cal      # named by hand: taken as given
+    cal.write_text(good)
+    rec = json.loads((trial / "imukin-batch-trial.json").read_text())
+    (trial / "imukin-batch-trial.json").write_text(json.dumps({**rec, "status": "started"}))
+    with pytest.raises(InputError, match="did not finish \\(status started\\)"):
+        find_results(trial)

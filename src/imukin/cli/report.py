@@ -18,8 +18,8 @@ def add_parser(sub, overwrite_help: str) -> None:
     c = sub.add_parser("report", help="one self-contained HTML report of a trial (IMU or optical): joint angles, "
                                       "gait cycles, IK errors, calibration or scaling, validation, the model in 3-D")
     c.add_argument("results", nargs="?", metavar="RESULTS",
-                   help="an `imukin run`, `imukin demo` or `imukin opensim pipeline` output folder; its "
-                        "imukin-run.json names the files "
+                   help="an `imukin run`, `imukin demo` or `imukin opensim pipeline` output folder (its "
+                        "imukin-run.json names the files), or an `imukin batch` trial folder OUT/SUBJECT/TRIAL "
                         "(or give --model and --motion)")
     c.add_argument("-o", "--output", required=True, metavar="HTML", help="report file (.html; written atomically)")
     c.add_argument("--model", metavar="OSIM", help="the (calibrated) model the IK ran on (default: from RESULTS)")
@@ -77,6 +77,6 @@ def run(a) -> list[str]:
         found = [p for p in (inp.motion.with_name(inp.motion.stem + "_marker_errors.sto"),
                              inp.motion.with_name(inp.motion.stem + "_ik_marker_errors.sto")) if p.is_file()]
         inp.marker_errors = found[0] if found else None
-    inp.title = a.title
+    inp.title = a.title or inp.title
     inp.command = ["imukin"] + sys.argv[1:] if sys.argv and "report" in sys.argv else ["imukin", "report"]
     return write_report(inp, out, overwrite=a.overwrite).lines

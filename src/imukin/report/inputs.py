@@ -1,7 +1,9 @@
-"""What a report is made of, and finding it in an ``imukin run`` output folder (its ``imukin-run.json``)."""
+"""What a report is made of, and finding it in an ``imukin run`` output folder (its ``imukin-run.json``) or an
+``imukin batch`` trial folder (its ``imukin-batch-trial.json``)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,6 +13,11 @@ from imukin.errors import InputError
 __all__ = ["ReportInputs", "find_results", "RUN_RECORD"]
 
 RUN_RECORD = "imukin-run.json"   # = imukin.config.MANIFEST (config sits above this layer)
+# imukin batch's records (= imukin.apps.batch.TRIAL_RECORD / STUDY_RECORD; apps sits above this layer): a trial
+# folder OUT/<subject>/<trial> holds ik_<trial>.mot and its errors; the subject's calibrated model is in
+# OUT/<subject>/calibration, whose record names it; OUT/imukin-batch.json names the study
+BATCH_TRIAL_RECORD = "imukin-batch-trial.json"
+BATCH_STUDY_RECORD = "imukin-batch.json"
 ERRORS_SUFFIX = "_orientationErrors.sto"
 VALIDATION = "comparison.json"   # what `imukin validate` writes for one pair
 
@@ -134,6 +141,9 @@ def _validation(folder: Path, motion: Path) -> Path | None:
 def find_results(folder, chain: str = "auto", *, motion=None, model=None) -> ReportInputs:
     """The trial files of an ``imukin run``, ``imukin demo`` or ``imukin opensim pipeline`` output folder.
 
+    An ``imukin batch`` trial folder (``OUT/<subject>/<trial>``, its ``imukin-batch-trial.json``): the trial's
+    ``ik_<trial>.mot`` and errors, the subject's calibrated model from ``OUT/<subject>/calibration`` (refused
+    when it changed since the trial ran) and the study TOML.
     With ``imukin-run.json``: the stages' outputs it records: the IMU chain's calibration and IK, or (no IMU
     IK, or ``chain="markers"``) the optical chain's marker IK, gap fills and scaling. Without: the one
     ``*.mot`` that has an ``<stem>_orientationErrors.sto`` beside it (what ``imukin ik`` writes) and the one
@@ -149,7 +159,15 @@ def find_results(folder, chain: str = "auto", *, motion=None, model=None) -> Rep
         raise InputError("results folder not found" if not folder.exists() else "not a folder", path=folder,
                          hint="give an `imukin run` output folder, or --model and --motion")
     rec = folder / RUN_RECORD
-    if rec.is_file():
+    if (folder / BATCH_TRIAL_RECORD).is_file() and not rec.is_file():
+        if chain == "markers":
+            raise InputError("an `imukin batch` trial folder has no optical chain", path=folder)
+        inp = _batch_trial(folder, model)
+    elif (folder / BATCH_STUDY_RECORD).is_file() and not rec.is_file():
+        raise InputError("is an `imukin batch` output folder, not one trial's", path=folder,
+                         hint=f"give a trial folder ({folder}/<subject>/<trial>); the study's curves are in "
+                              f"{folder / 'cohort_report.html'}")
+    elif rec.is_file():
         r, stages = _read_record(rec)
         markers = chain == "markers" or (chain == "auto" and "marker-ik" in stages and "ik" not in stages)
         inp = (_markers_from_record if markers else _imu_from_record)(folder, rec, r, stages)
@@ -160,6 +178,69 @@ def find_results(folder, chain: str = "auto", *, motion=None, model=None) -> Rep
         inp = _imu_from_files(folder, motion, model)
     inp.validation = _validation(folder, inp.motion)
     return inp
+
+
+def _digest(path: Path) -> str:
+    """SHA-256 of one file as imukin batch records it (imukin.apps.runrecord.file_digest: contents, then a 0)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            h.update(chunk)
+    h.update(b"\0")
+    return h.hexdigest()
+
+
+def _batch_trial(folder: Path, model=None) -> ReportInputs:
+    """An ``imukin batch`` trial folder: its record's ``ik_<trial>.mot`` and errors, the subject's calibrated
+    model (``../calibration``, named by that folder's record) checked against the digest the trial recorded, and
+    the study TOML (``../../imukin-batch.json``) as the configuration. ``model``: the one to use instead (no
+    check)."""
+    rec_path = folder / BATCH_TRIAL_RECORD
+    hint = "rerun `imukin batch STUDY -o OUT` to finish it, or name the files with --model and --motion"
+    try:
+        rec = json.loads(rec_path.read_text())
+        job, kind, status, outputs = rec["job"], rec.get("kind"), rec["status"], rec.get("outputs") or {}
+    except (ValueError, KeyError, TypeError, AttributeError, OSError) as exc:
+        raise InputError(f"unreadable imukin batch record ({exc})", path=rec_path, hint=hint) from None
+    if kind == "calibration":
+        raise InputError("is an `imukin batch` subject's calibration folder, not a trial's", path=folder,
+                         hint=f"give one of the subject's trial folders ({folder.parent}/<trial>)")
+    if status != "done":
+        raise InputError(f"the imukin batch trial {job} did not finish (status {status}"
+                         + (f": {rec['error']}" if rec.get("error") else "") + ")", path=rec_path, hint=hint)
+    subject, _, trial = str(job).rpartition("/")
+    mot, err = folder / f"ik_{trial}.mot", folder / f"ik_{trial}{ERRORS_SUFFIX}"
+    if mot.name not in outputs or not mot.is_file():
+        raise InputError(f"the imukin batch trial {job} has no {mot.name}", path=folder, hint=hint)
+    cal_dir = folder.parent / "calibration"
+    if model is not None:
+        osim = Path(model)
+    else:
+        try:
+            name = json.loads((cal_dir / BATCH_TRIAL_RECORD).read_text())["row"]["calibrated"]
+        except (ValueError, KeyError, TypeError, OSError):
+            name = None
+        found = [cal_dir / name] if name else sorted(cal_dir.glob("*_calibrated.osim"))
+        if len(found) != 1 or not found[0].is_file():
+            raise InputError(f"the calibrated model of {subject or 'the subject'} is not in {cal_dir} "
+                             f"({len(found)} *_calibrated.osim)", path=folder,
+                             hint="rerun `imukin batch`, or name the model with --model")
+        osim = found[0]
+        want = (rec.get("inputs") or {}).get("calibrated model")
+        if want and _digest(osim) != want:
+            raise InputError(f"{osim.name} changed since the trial {job} ran (its calibration was redone, the "
+                             "trial not): the report would show a calibration the IK did not use", path=osim,
+                             hint="rerun `imukin batch STUDY -o OUT` (it redoes the trial), or name the model "
+                                  "with --model")
+    cfg = None
+    try:
+        study = Path(json.loads((folder.parent.parent / BATCH_STUDY_RECORD).read_text())["study"])
+        study = study / "study.toml" if study.is_dir() else study
+        cfg = study if study.suffix == ".toml" and study.is_file() else None
+    except (ValueError, KeyError, TypeError, OSError):
+        pass
+    return ReportInputs(model=osim, motion=mot, errors=err if err.is_file() else None, config=cfg,
+                        title=f"imukin batch: {job}", settings={"study subject": subject, "trial": trial})
 
 
 def _imu_from_files(folder: Path, motion=None, model=None) -> ReportInputs:
