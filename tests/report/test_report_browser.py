@@ -120,8 +120,11 @@ class Opened:
         p = self.page
         # force: a mouse click without waiting for two still animation frames (slow while the 3-D view redraws)
         p.click("#play", force=True)
-        p.wait_for_function(condition)
-        p.click("#play", force=True)   # pause
+        # paused by the page itself the moment the condition holds: a pause click from here can come seconds
+        # later on a loaded machine, by when the animation has wrapped round into the standing second (a flake)
+        p.wait_for_function(f"(() => {{ if (!({condition})) return false; "
+                            "if (window.imukinReport.playing) document.getElementById('play').click(); return true; })()")
+        assert not p.evaluate("window.imukinReport.playing")
         p.wait_for_function("!window.imukinReport.busy")
 
     def view_changes_from(self, before: np.ndarray) -> int:
