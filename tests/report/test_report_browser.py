@@ -122,8 +122,8 @@ class Opened:
         p.click("#play", force=True)
         # paused by the page itself the moment the condition holds: a pause click from here can come seconds
         # later on a loaded machine, by when the animation has wrapped round into the standing second (a flake)
-        p.wait_for_function(f"(() => {{ if (!({condition})) return false; "
-                            "if (window.imukinReport.playing) document.getElementById('play').click(); return true; })()")
+        p.wait_for_function(f"(() => {{ if (!({condition})) return false; if (window.imukinReport.playing) "
+                            "document.getElementById('play').click(); return true; })()")
         assert not p.evaluate("window.imukinReport.playing")
         p.wait_for_function("!window.imukinReport.busy")
 

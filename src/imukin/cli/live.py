@@ -68,7 +68,8 @@ def run(a) -> list[str]:
     if a.json:
         for line in lines:
             print(line, file=sys.stderr)
-        return [json.dumps({"interrupted": stats.interrupted or None, "frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
+        return [json.dumps({"interrupted": stats.interrupted or None,
+                            "frames": stats.frames, "packets": stats.packets, "missing": stats.missing,
                             "late": stats.late, "malformed": stats.malformed, "unannounced": stats.unannounced,
                             "unsolved": stats.unsolved, "errors": stats.errors, "output_errors": stats.output_errors,
                             "dropouts": stats.dropouts,
