@@ -353,3 +353,121 @@ def test_a_demo_folder_needs_only_the_motion(tmp_path):
     assert inp.errors == tmp_path / "ik_walk_orientationErrors.sto"
     with pytest.raises(InputError, match=r"ik_sit_to_stand\.mot, ik_walk\.mot.*which one"):
         find_results(tmp_path)
+
+
+# --- the static pose the calibration used, from the calibrated model's record --------------------------------
+
+@pytest.mark.parametrize("window", [(0.2, 0.7), None])
+def test_calibration_section_shows_the_static_window_used(run_dir, tmp_path, window, capsys):
+    from imukin.cli.main import main
+    from imukin.io import read_sto
+    from imukin.model import read_calibration_record
+    from imukin.report import ReportInputs, build_report
+    orient = run_dir / "sim" / "orientations.sto"
+    cal = tmp_path / "cal.osim"
+    argv = ["calibrate", "--model", str(run_dir / "model.osim"), "--orientations", str(orient), "--refine", "none",
+            "--no-refine-heading", "-o", str(cal)] + (["--static-window", *map(str, window)] if window else [])
+    assert main(argv) == 0
+    assert main(["ik", "--model", str(cal), "--orientations", str(orient), "-o", str(tmp_path / "ik.mot")]) == 0
+    capsys.readouterr()
+    t = read_sto(orient).time_s
+    rec = read_calibration_record(cal)["static"]
+    rep = build_report(ReportInputs(model=cal, motion=tmp_path / "ik.mot"))
+    sec = rep.html[rep.html.index('<section id="calibration">'):rep.html.index('<section id="provenance">')]
+    if window:
+        inside = t[(t >= window[0]) & (t <= window[1])]     # the samples of the file inside the window
+        assert rec == {"method": "window mean", "window_s": list(window), "n_samples": inside.size,
+                       "samples_s": [pytest.approx(inside[0], abs=1e-12), pytest.approx(inside[-1], abs=1e-12)]}
+        assert (f"static window</td><td>{window[0]:.3f} – {window[1]:.3f} s (mean of {inside.size} samples, "
+                f"{inside[0]:.3f} – {inside[-1]:.3f} s)") in sec
+        assert "first sample" not in sec
+    else:
+        assert rec["method"] == "first sample" and rec["window_s"] is None and rec["n_samples"] == 1
+        assert rec["samples_s"] == [pytest.approx(t[0], abs=1e-12)] * 2
+        assert f"static window</td><td>first sample (OpenSense), at {t[0]:.3f} s" in sec
+
+
+def test_a_record_without_the_static_window_still_reads(run_dir, tmp_path):
+    """Models calibrated before the record kept the static window: read as before, the report says so."""
+    from imukin.model import read_calibration_record
+    from imukin.report import ReportInputs, build_report
+    res = run_dir / "res"
+    text = (res / "model_calibrated.osim").read_text()
+    start = text.index("<!-- imukin-calibration")
+    end = text.index("-->", start)
+    rec = json.loads(text[start + len("<!-- imukin-calibration"):end].replace("-\\u002d", "--"))
+    assert rec.pop("static")["window_s"] == [0.0, 0.8]     # run.toml's static_window_s
+    body = json.dumps(rec).replace("--", "-\\u002d")
+    (tmp_path / "m.osim").write_text(text[:start] + "<!-- imukin-calibration " + body + " " + text[end:])
+    assert "static" not in read_calibration_record(tmp_path / "m.osim")
+    rep = build_report(ReportInputs(model=tmp_path / "m.osim", motion=res / "ik_orientations.mot"))
+    assert "static window</td><td>not recorded (calibrated before imukin recorded it" in rep.html
+
+
+# --- an imukin batch trial folder ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def batch_out(tmp_path_factory) -> Path:
+    """``OUT`` of `imukin batch` on a synthetic study of 1 subject x 1 trial (no reports), beside its ``root``."""
+    from imukin.apps.batch import run_batch
+    from imukin.apps.batch_synth import write_synthetic_study
+    d = tmp_path_factory.mktemp("batchreport")
+    root = write_synthetic_study(d / "root", 1, 1)
+    res = run_batch(root, d / "out", workers=1, report=False)
+    assert not res.failed, res.failed
+    return d / "out"
+
+
+def _trial_dir(out: Path) -> Path:
+    (t,) = [p for p in (out / "sub-01").iterdir() if p.is_dir() and p.name != "calibration"]
+    return t
+
+
+def test_report_reads_a_batch_trial_folder(batch_out, tmp_path):
+    import tomllib
+
+    from imukin.apps.runrecord import file_digest
+    from imukin.report import find_results
+    from imukin.report.inputs import _digest
+    trial = _trial_dir(batch_out)
+    inp = find_results(trial)
+    (cal,) = (batch_out / "sub-01" / "calibration").glob("*_calibrated.osim")   # the layout docs/batch.md states
+    assert inp.model == cal and inp.motion == trial / f"ik_{trial.name}.mot"
+    assert inp.errors == trial / f"ik_{trial.name}_orientationErrors.sto"
+    study = batch_out.parent / "root" / "study.toml"
+    assert inp.config == study and inp.settings == {"study subject": "sub-01", "trial": trial.name}
+    assert _digest(cal) == file_digest(cal)       # the trial record's digest, computed as imukin batch does
+    out = tmp_path / "r.html"
+    code, so, e = cli("report", trial, "-o", out)
+    assert code == 0, e
+    html = out.read_text()
+    assert f"<title>imukin batch: sub-01/{trial.name}" in html
+    sec = html[html.index('<section id="calibration">'):html.index('<section id="provenance">')]
+    w = tomllib.loads(study.read_text())["calibration"]["static_window_s"]   # what the study asked for
+    assert f"static window</td><td>{w[0]:.3f} – {w[1]:.3f} s (mean of" in sec and "first sample" not in sec
+    assert "orientation-errors" in {f["id"] for f in page_data(html)["figures"]}
+
+
+def test_batch_folders_that_are_not_one_finished_trial(batch_out, tmp_path):
+    import shutil
+
+    from imukin.report import find_results
+    out = tmp_path / "out"
+    shutil.copytree(batch_out, out)
+    trial = _trial_dir(out)
+    with pytest.raises(InputError, match="an `imukin batch` output folder, not one trial's"):
+        find_results(out)
+    with pytest.raises(InputError, match="subject's calibration folder, not a trial's"):
+        find_results(out / "sub-01" / "calibration")
+    # the calibration redone since the trial ran: its model is not the one the IK used
+    (cal,) = (out / "sub-01" / "calibration").glob("*_calibrated.osim")
+    good = cal.read_text()
+    cal.write_text(good.replace("<Model", "<!-- edited -->\n<Model", 1))
+    with pytest.raises(InputError, match="changed since the trial sub-01/.* ran"):
+        find_results(trial)
+    assert find_results(trial, model=cal).model == cal      # named by hand: taken as given
+    cal.write_text(good)
+    rec = json.loads((trial / "imukin-batch-trial.json").read_text())
+    (trial / "imukin-batch-trial.json").write_text(json.dumps({**rec, "status": "started"}))
+    with pytest.raises(InputError, match="did not finish \\(status started\\)"):
+        find_results(trial)
