@@ -39,7 +39,9 @@ class FunctionalAxes:
     ("rad/s": Seel's ``|g1 x j1| - |g2 x j2|``; "deg": the angle by which the motion leaves the joint's
     constraint); range_deg: range of motion (2nd-98th percentile) about each axis, (dof,);
     axes_angle_deg: 2-DOF only, the fixed angle between the axes; n_used: samples used; notes: caveats;
-    axis_sd_deg: from gyroscopes, the axes' uncertainty implied by the fit (residual over determination)."""
+    axis_sd_deg: from gyroscopes, the axes' uncertainty implied by the fit (residual over determination);
+    motion_rms: from gyroscopes, the RMS relative angular rate about the hinge axis [rad/s] (``residual`` is
+    judged against it)."""
 
     dof: int
     axis1: np.ndarray
@@ -53,6 +55,7 @@ class FunctionalAxes:
     axes_angle_deg: float | None = None
     notes: list[str] = field(default_factory=list)
     axis_sd_deg: float | None = None
+    motion_rms: float | None = None
 
     def report_lines(self) -> list[str]:
         f = lambda v: "(" + ", ".join(f"{x:+.4f}" for x in v) + ")"  # noqa: E731
@@ -82,13 +85,20 @@ def _range_deg(x: np.ndarray) -> float:
 
 
 def _azimuth(u: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Unwrapped azimuth [rad] of vectors u (N,3) about ``axis`` (3,)."""
+    """Azimuth [rad] of vectors u (N,3) about ``axis`` (3,), centred on its circular mean, in (-pi, pi].
+
+    Not unwrapped: a joint angle cannot exceed a turn, while unwrapping adds a turn every time a vector that
+    is nearly along the axis (a 2-DOF fit of a joint that is no 2-DOF joint) passes near it; that gave ranges
+    of thousands of degrees."""
     a = axis / np.linalg.norm(axis)
     ref = np.eye(3)[int(np.argmin(np.abs(a)))]
     e1 = np.cross(a, ref)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(a, e1)
-    return np.unwrap(np.arctan2(u @ e2, u @ e1))
+    ang = np.arctan2(u @ e2, u @ e1)
+    w = np.linalg.norm(u - np.outer(u @ a, a), axis=1)   # a vector along the axis has no azimuth: no weight
+    mean = np.arctan2(np.nansum(w * np.sin(ang)), np.nansum(w * np.cos(ang)))
+    return np.angle(np.exp(1j * (ang - mean)))
 
 
 def _refuse(joint, dof, ranges, min_range_deg, source, what):
@@ -100,6 +110,21 @@ def _refuse(joint, dof, ranges, min_range_deg, source, what):
                      hint=f"record the joint moving over at least {min_range_deg:g} deg "
                           + ("about each of its two axes" if dof == 2 else "(flex and extend it)")
                           + "; for gyroscopes, turn the parent segment as well")
+
+
+def _check_gyro_units(joint, g1, g2):
+    """A gyroscope's rate drops near zero whenever its segment pauses; an accelerometer's norm stays near g."""
+    for k, g in ((1, g1), (2, g2)):
+        nrm = np.linalg.norm(g, axis=1)
+        nrm = nrm[np.isfinite(nrm)]
+        if nrm.size < 10:
+            continue
+        p10, med = np.percentile(nrm, [10, 50])
+        if p10 > 4.0 and 7.8 < med < 11.8:
+            raise InputError(f"joint '{joint}': gyroscope {k} reads {med:.2f} in norm (median), never below "
+                             f"{p10:.1f} on 90% of the samples: these look like accelerometer columns (9.81 m/s^2 "
+                             "at rest), not angular rates [rad/s]",
+                             hint="pass the gyroscope columns (rad/s) as gyr1_rad_s / gyr2_rad_s")
 
 
 def _hinge_orientations(R12: np.ndarray):
@@ -201,13 +226,16 @@ def _hinge_gyroscopes(g1, g2, rate_hz, min_rate_rad_s, max_samples):
             cols.append(sign * np.einsum("ij,ij->i", c, np.cross(g, t)) / n)
     J = np.stack(cols, axis=1)
     sv = np.linalg.svd(J / np.sqrt(len(idx)), compute_uv=False)
-    return j1, j2, float(np.sqrt(np.mean(best.fun ** 2))), np.array([_range_deg(theta)]), int(idx.size), float(sv[-1])
+    hinge_rms = float(np.sqrt(np.mean((b @ j2 - a @ j1) ** 2)))   # the relative rate about the axis [rad/s]
+    return (j1, j2, float(np.sqrt(np.mean(best.fun ** 2))), np.array([_range_deg(theta)]), int(idx.size),
+            float(sv[-1]), hinge_rms)
 
 
 def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None = None, q1=None, q2=None,
                     dof: int = 1, joint: str = "joint", min_range_deg: float = 10.0, min_rate_rad_s: float = 0.05,
                     min_determination_rad_s: float = 0.01, max_axis_sd_deg: float = 2.0, hint1=None, hint2=None,
-                    max_samples: int = 5000) -> FunctionalAxes:
+                    max_samples: int = 5000, max_residual_ratio: float = 0.3,
+                    max_residual_deg: float = 5.0) -> FunctionalAxes:
     """The axes of a 1-DOF (``dof=1``) or 2-DOF (``dof=2``) joint between frames 1 and 2.
 
     Give either the gyroscopes ``gyr1_rad_s``, ``gyr2_rad_s`` (N, 3) [rad/s], each in its own sensor frame, bias
@@ -220,7 +248,14 @@ def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None =
     or, from gyroscopes, when the axes are not determined (the smallest singular value of Seel's residual
     Jacobian per sample, with respect to tilts of either axis, below ``min_determination_rad_s``, or the axis
     uncertainty it implies, ``residual / (determination sqrt(n))``, above ``max_axis_sd_deg``: segment 1 must
-    turn too). ``hint1`` / ``hint2``
+    turn too).
+
+    Refuses too when the motion does not fit the joint model (a 2- or 3-DOF joint given as a hinge, a 3-DOF
+    joint given as 2-DOF): from gyroscopes when Seel's residual RMS exceeds ``max_residual_ratio`` times the RMS
+    relative rate about the fitted axis (``motion_rms``); from orientations when the residual exceeds
+    ``max_residual_deg`` (docs/calibration.md says why these values). ``inf`` turns either check off.
+    Gyroscopes whose rate never drops below 4 rad/s with a median near 9.81 are refused as accelerometer
+    columns. ``hint1`` / ``hint2``
     ((3,)): the sign of each axis is chosen so that its dot product with the hint is positive."""
     if dof not in (1, 2):
         raise InputError(f"functional_axes: dof must be 1 or 2, not {dof!r} (a 3-DOF joint has no fixed axis)")
@@ -253,6 +288,16 @@ def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None =
             j1, j2, resid, rng, angle = _two_dof_orientations(R12)
         n = R12.shape[0]
         out = FunctionalAxes(dof, j1, j2, "orientation", resid, "deg", rng, n, joint, angle, notes)
+        if np.any(out.range_deg < min_range_deg):
+            _refuse(joint, dof, list(out.range_deg), min_range_deg, out.source, "")
+        if resid > max_residual_deg:
+            model = "a hinge" if dof == 1 else "a 2-DOF joint (two fixed axes)"
+            raise InputError(f"joint '{joint}': the motion does not fit {model}: the relative orientation leaves "
+                             f"the {dof}-DOF constraint by {resid:.3g} deg RMS (limit {max_residual_deg:g} deg, "
+                             "more than sensor orientation errors and soft tissue explain); "
+                             + ("is it a 2- or 3-DOF joint?" if dof == 1 else "is it a 3-DOF joint?"),
+                             hint=("try dof=2; " if dof == 1 else "") + "a 3-DOF joint has no fixed axis "
+                                  "(max_residual_deg=inf keeps the fit anyway)")
     else:
         if dof != 1:
             raise InputError(f"joint '{joint}': the two axes of a 2-DOF joint need orientations (q1, q2); "
@@ -268,11 +313,21 @@ def functional_axes(*, gyr1_rad_s=None, gyr2_rad_s=None, rate_hz: float | None =
         if np.nanmax(np.abs(np.concatenate([g1, g2]))) > 60.0:
             raise InputError(f"joint '{joint}': gyroscope rates above 60 rad/s: are they in deg/s?",
                              hint="pass rad/s (np.radians)")
+        _check_gyro_units(joint, g1, g2)
         r = _hinge_gyroscopes(g1, g2, float(rate_hz), min_rate_rad_s, max_samples)
         if r is None:
             _refuse(joint, 1, [0.0], min_range_deg, "gyroscope", "")
-        j1, j2, resid, rng, n, det = r
-        out = FunctionalAxes(1, j1, j2, "gyroscope", resid, "rad/s", rng, n, joint, None, notes)
+        j1, j2, resid, rng, n, det, motion = r
+        out = FunctionalAxes(1, j1, j2, "gyroscope", resid, "rad/s", rng, n, joint, None, notes, motion_rms=motion)
+        if rng[0] < min_range_deg:
+            _refuse(joint, 1, list(rng), min_range_deg, "gyroscope", "")
+        if resid > max_residual_ratio * motion:   # judged before the determination: a misfit makes that moot
+            raise InputError(f"joint '{joint}': the motion does not fit a hinge: gyroscope residual {resid:.3g} rad/s "
+                             f"RMS against {motion:.3g} rad/s relative motion about the fitted axis (ratio "
+                             f"{resid / motion:.2f} > {max_residual_ratio:g}: the segments also turn relative to "
+                             "each other about other axes); is it a 2- or 3-DOF joint?",
+                             hint="for a 2-DOF joint pass the orientations with dof=2; a 3-DOF joint has no fixed "
+                                  "axis (max_residual_ratio=inf keeps the fit anyway)")
         sd_deg = float(np.degrees(resid / (det * np.sqrt(n)))) if det > 0 else float("inf")
         if (det < min_determination_rad_s or sd_deg > max_axis_sd_deg) and rng[0] >= min_range_deg:
             raise InputError(f"joint '{joint}': the gyroscopes do not determine the hinge axis in both frames "
