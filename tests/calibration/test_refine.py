@@ -136,6 +136,20 @@ def test_perfect_pose_on_fused_data_not_made_worse(world, seed):
     assert rec["directions_observed"] >= 8 and rec["systematic_residual_deg"] > 0
     assert rec["directions_kept"] < rec["directions_observed"]
     assert "beyond the bias bound" in mv.report_lines()[0]
+    # per sensor, the same figures: the legs' directions are observed (knee: 2 per sensor, the foot's 1) even
+    # where the guard keeps them; pelvis and torso give the structural reason, not the guard's
+    for s in LEGS:
+        assert rec["sensors"][s]["observed_dof"] == 2 and rec["sensors"][s]["kept_dof"] <= 2
+    for s in ("pelvis_imu", "torso_imu"):
+        r = rec["sensors"][s]
+        assert r["observed_dof"] == 0 and r["reason"].startswith("joined to the other sensors only by 3-DOF joints")
+    for r in rec["sensors"].values():   # refined exactly when the mounting changed
+        assert r["refined"] == (r["angle_deg"] > 0) and (r["kept_dof"] == 0 or r["refined"])
+        if r["observed_dof"] and not r["kept_dof"]:
+            assert "clears 2 x the bias" in r["reason"]
+    assert rec["applied"] == any(r["refined"] for r in rec["sensors"].values())
+    if not rec["applied"]:
+        assert all(np.array_equal(mv.calibration.R_body_sensor[s], head.R_body_sensor[s]) for s in head.R_body_sensor)
 
 
 def test_perfect_pose_not_made_worse(world):
@@ -250,4 +264,74 @@ def test_cli_refine_options(world, tmp_path, capsys):
     assert main(base + ["--refine", "movement", "--refine-window", "2", "9", "-o", str(tmp_path / "ok.osim")]) == 0
     out = capsys.readouterr().out
     assert "movement refinement over 2.00-9.00 s" in out and "tibia_r_imu: refined by" in out
+    # a window reaching past the end: clipped, a warning on stderr, the summary gives the window used
+    t1 = M.data(truth, motion, mispose_deg=3.0, seed=5).time_s[-1]
+    assert main(base + ["--refine-window", "2", "30", "-o", str(tmp_path / "clip.osim")]) == 0
+    cap = capsys.readouterr()
+    assert f"2.00-30.00 s reaches outside the trial (0.00-{t1:.2f} s): clipped to 2.00-{t1:.2f} s" in cap.err
+    assert f"movement refinement over 2.00-{t1:.2f} s" in cap.out and "over 2.00-30.00" not in cap.out
     assert read_calibration_record(tmp_path / "ok.osim")["refinement"]["applied"]
+
+
+def test_record_per_sensor_consistent_with_the_joints(world):
+    """3 deg mis-pose, noise 1 deg: every leg sensor has the directions its joints observe (femur/tibia through
+    the knee 2, calcaneus through the ankle 1), refined ones say how many were kept, pelvis and torso give the
+    structural reason first."""
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=3.0, seed=4)
+    static = _static(model, table, base="pelvis_imu")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5))
+    rec = mv.record()
+    assert rec["applied"]
+    dofs = {s: r["observed_dof"] for s, r in rec["sensors"].items()}
+    assert dofs == {"pelvis_imu": 0, "torso_imu": 0, "femur_r_imu": 2, "tibia_r_imu": 2, "femur_l_imu": 2,
+                    "tibia_l_imu": 2, "calcn_r_imu": 1, "calcn_l_imu": 1}, dofs
+    # the run's directions mix sensors (one knee direction turns femur and tibia): per sensor, kept <= observed
+    assert 0 < rec["directions_kept"] <= rec["directions_observed"] >= max(dofs.values())
+    assert all(r["kept_dof"] <= r["observed_dof"] for r in rec["sensors"].values())
+    for s, r in rec["sensors"].items():
+        assert r["refined"] == (r["angle_deg"] > 0)
+        if s in ("pelvis_imu", "torso_imu"):
+            assert r["reason"].startswith("joined to the other sensors only by 3-DOF joints: its mounting is not "
+                                          "observable"), r
+        elif r["kept_dof"]:
+            assert r["refined"] and r["reason"].startswith("observed through")
+    lines = "\n".join(mv.report_lines())
+    assert "0 of 3" not in lines and "tibia_r_imu: refined by" in lines and "2 of 3 directions observed" in lines
+
+
+def test_nothing_changed_is_not_applied(world):
+    """Perfect pose, noise-free data: the movement shows no mounting error; the refinement is not 'applied', the
+    static mountings come back exactly, and no reason cites a bias bound of 0.000 deg."""
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=0.0, seed=0, noise_deg=0.0, heading_deg=0.0)
+    static = _static(model, table)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        mv = refine_mountings(model, table, static, static_window_s=(0.0, 1.5))
+    rec = mv.record()
+    assert not mv.applied and not rec["applied"] and rec["residual_after_deg"] == rec["residual_before_deg"]
+    assert all(np.array_equal(mv.calibration.R_body_sensor[s], static.R_body_sensor[s]) for s in static.R_body_sensor)
+    assert mv.calibration.refinement == rec
+    for s in LEGS:
+        r = rec["sensors"][s]
+        assert not r["refined"] and r["observed_dof"] == 2 and r["kept_dof"] == 0
+        assert "shows no error" in r["reason"] and "bias" not in r["reason"], r
+    assert "not applied, no mounting changed" in mv.report_lines()[0]
+
+
+def test_window_partly_outside_the_trial_is_clipped_and_said(world):
+    d, truth, model, motion = world
+    table = M.data(truth, motion, mispose_deg=3.0, seed=1)
+    static = _static(model, table)
+    t1 = table.time_s[-1]
+    for asked, used in (((5.0, 30.0), (5.0, t1)), ((-5.0, 4.0), (0.0, 4.0))):
+        with pytest.warns(UserWarning, match=rf"refinement window {asked[0]:.2f}-{asked[1]:.2f} s reaches outside "
+                                             rf"the trial \(0\.00-{t1:.2f} s\): clipped to {used[0]:.2f}-{used[1]:.2f} s"):
+            mv = refine_mountings(model, table, static, settings=RefineSettings(window_s=asked))
+        assert mv.window_s == pytest.approx(used) and mv.record()["window_s"] == pytest.approx(list(used))
+        assert f"over {used[0]:.2f}-{used[1]:.2f} s" in mv.report_lines()[0]
+    with pytest.raises(InputError, match=rf"holds 0 frames of the trial \(0\.00-{t1:.2f} s\)"):
+        refine_mountings(model, table, static, settings=RefineSettings(window_s=(t1 + 1, t1 + 5)))

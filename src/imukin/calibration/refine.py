@@ -106,7 +106,12 @@ class JointExcitation:
 class SensorRefinement:
     """One sensor: rotation_deg (3,) the correction's rotation vector [deg] in the sensor frame
     (``R_BS_refined = R_BS_static exp([rotation])``); angle_deg its size; observed_dof: how many of the 3
-    rotation directions the movement observed; reason: why refined or not."""
+    directions of its own rotation the movement determines (through the joints of fewer than 3 DOF it is part
+    of); kept_dof: how many of those were refined (the rest the bias guard held at the static estimate);
+    refined: its mounting changed (by ``_CHANGED_DEG`` or more, possibly by the common calibration-pose heading
+    alone); reason: why refined or not, the structural reason first. The run's ``directions_observed`` /
+    ``directions_kept`` count directions of all parameters together (mixed across sensors, and the common
+    heading), so they need not be the sum of the sensors' counts."""
 
     sensor: str
     rotation_deg: np.ndarray
@@ -114,6 +119,7 @@ class SensorRefinement:
     observed_dof: int
     refined: bool
     reason: str
+    kept_dof: int = 0
 
 
 @dataclass
@@ -137,21 +143,29 @@ class MovementRefinement:
 
     def report_lines(self) -> list[str]:
         t0, t1 = self.window_s
-        head = (f"movement refinement over {t0:.2f}-{t1:.2f} s ({self.n_frames} frames, {self.iterations} "
-                f"Gauss-Newton steps): IK residual RMS {self.residual_before_deg:.3f} -> "
-                f"{self.residual_after_deg:.3f} deg; " + (
-                    f"{self.directions_kept} of {self.directions_observed} observed directions beyond the bias "
-                    f"bound of the unexplained residual ({self.systematic_residual_deg:.3f} deg time-correlated)"
-                    if np.isfinite(self.systematic_residual_deg) else "bias guard off") if self.applied else
-                f"movement refinement over {t0:.2f}-{t1:.2f} s: not applied, static calibration kept")
+        guard = (f"{self.directions_kept} of {self.directions_observed} observed directions beyond the bias bound "
+                 f"of the unexplained residual ({self.systematic_residual_deg:.3f} deg time-correlated)"
+                 if np.isfinite(self.systematic_residual_deg) else "bias guard off")
+        if self.applied:
+            head = (f"movement refinement over {t0:.2f}-{t1:.2f} s ({self.n_frames} frames, {self.iterations} "
+                    f"Gauss-Newton steps): IK residual RMS {self.residual_before_deg:.3f} -> "
+                    f"{self.residual_after_deg:.3f} deg; {guard}")
+        elif self.directions_observed:   # estimated, but no mounting changed
+            head = (f"movement refinement over {t0:.2f}-{t1:.2f} s ({self.n_frames} frames): not applied, no "
+                    f"mounting changed by {_CHANGED_DEG:g} deg or more ({guard}; IK residual RMS "
+                    f"{self.residual_before_deg:.3f} deg): static calibration kept")
+        else:
+            head = f"movement refinement over {t0:.2f}-{t1:.2f} s: not applied, static calibration kept"
         out = [head]
         for j in self.joints:
             out.append(f"  joint {j.name} ({j.parent_sensor} -> {j.child_sensor}): "
                        + ", ".join(f"{c} {r:.1f} deg" for c, r in zip(j.coordinates, j.range_deg))
                        + ("" if j.excited else "  NOT EXCITED"))
         for s in self.sensors.values():
-            out.append(f"  {s.sensor}: " + (f"refined by {s.angle_deg:.2f} deg ({s.observed_dof} of 3 directions "
-                                            f"observed; {s.reason})" if s.refined else f"kept ({s.reason})"))
+            dof = (f"{s.observed_dof} of 3 directions observed, {s.kept_dof} refined; " if s.observed_dof else
+                   "no direction of its own observed; ")
+            out.append(f"  {s.sensor}: " + (f"refined by {s.angle_deg:.2f} deg ({dof}{s.reason})" if s.refined
+                                            else f"kept ({dof if s.observed_dof else ''}{s.reason})"))
         return out + self.notes
 
     def record(self) -> dict:
@@ -165,11 +179,17 @@ class MovementRefinement:
                 "directions_observed": self.directions_observed, "directions_kept": self.directions_kept,
                 "sensors": {s.sensor: {"refined": s.refined, "rotation_deg": [round(float(v), 5) for v in s.rotation_deg],
                                        "angle_deg": round(s.angle_deg, 5), "observed_dof": s.observed_dof,
+                                       "kept_dof": s.kept_dof,
                                        "reason": s.reason} for s in self.sensors.values()},
                 "joints": [{"name": j.name, "sensors": [j.parent_sensor, j.child_sensor], "coordinates": j.coordinates,
                             "range_deg": [round(r, 3) for r in j.range_deg], "excited": j.excited}
                            for j in self.joints],
                 "notes": list(self.notes)}
+
+
+#: a mounting counts as changed (``refined``, and the refinement as ``applied``) from this rotation on [deg]:
+#: what the reports display (2 decimals) and far below any effect on joint angles
+_CHANGED_DEG = 0.005
 
 
 def _exp(v: np.ndarray) -> np.ndarray:
@@ -209,19 +229,30 @@ def _joint_groups(model: Model, sensors: list[str], free: set[int]) -> list[tupl
 
 
 def _window(table: ImuTable, calibration_window, window_s, max_frames):
+    """Frame indices of the refinement window, the window used (clipped to the trial) and a warning or None."""
     t = table.time_s
+    msg = None
     if window_s is None:
         start = calibration_window[1] if calibration_window else t[0] + 1.0
         window_s = (float(start), float(t[-1]))
+    elif window_s[0] < t[0] or window_s[1] > t[-1]:
+        asked = window_s
+        window_s = (max(float(window_s[0]), float(t[0])), min(float(window_s[1]), float(t[-1])))
+        if window_s[0] < window_s[1]:
+            msg = (f"the refinement window {asked[0]:.2f}-{asked[1]:.2f} s reaches outside the trial "
+                   f"({t[0]:.2f}-{t[-1]:.2f} s): clipped to {window_s[0]:.2f}-{window_s[1]:.2f} s")
+        else:
+            window_s = asked   # nothing of it inside the trial: the error below names it as given
     idx = np.flatnonzero((t >= window_s[0]) & (t <= window_s[1]))
     if idx.size < 20:
-        raise InputError(f"the refinement window {window_s[0]:.2f}-{window_s[1]:.2f} s holds {idx.size} frames: "
-                         "too few to refine the mountings", path=table.source.get("path"),
+        raise InputError(f"the refinement window {window_s[0]:.2f}-{window_s[1]:.2f} s holds {idx.size} frames "
+                         f"of the trial ({t[0]:.2f}-{t[-1]:.2f} s): too few to refine the mountings",
+                         path=table.source.get("path"),
                          hint="record some movement (walking, or flexing each knee and ankle) and give its span "
                               "with --refine-window T0 T1")
     if idx.size > max_frames:
         idx = idx[np.linspace(0, idx.size - 1, max_frames).round().astype(int)]
-    return idx, (float(window_s[0]), float(window_s[1]))
+    return idx, (float(window_s[0]), float(window_s[1])), msg
 
 
 def _solve(model, calib_R, body_of, sensors, time_s, R_meas, weights, q0):
@@ -260,13 +291,16 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
     if missing_cols:
         raise InputError(f"sensor(s) {', '.join(missing_cols)} of the calibration have no data column",
                          path=table.source.get("path"))
-    idx, window = _window(table, static_window_s, st.window_s, st.max_frames)
+    idx, window, clip_msg = _window(table, static_window_s, st.window_s, st.max_frames)
     t = table.time_s[idx]
     q_raw = table.orientations(sensors)[idx]
     R_meas = np.stack([calibration.data_rotation(s) @ quat_to_matrix(q_raw[:, k]) for k, s in enumerate(sensors)],
                       axis=1)                                             # (N, S, 3, 3), NaN where missing
     valid = np.all(np.isfinite(R_meas), axis=(2, 3))
     notes: list[str] = []
+    if clip_msg:
+        notes.append(clip_msg)
+        warnings.warn(clip_msg, stacklevel=2)
     w_s = np.array([float((weights or {}).get(s, 1.0)) for s in sensors])
     R0 = {s: np.asarray(calibration.R_body_sensor[s], float) for s in sensors}
     body_of = calibration.body_of
@@ -404,6 +438,7 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
     ok = np.isfinite(res.cost)
     n_obs = basis.shape[1]
     n_kept, sig_sys = n_obs, float("nan")
+    kept_basis = basis   # the directions refined (all observed ones unless the bias guard holds some back)
     if st.bias_margin > 0:
         # Residual left at the least-squares solution, split into its white part (estimated from frame-to-frame
         # differences: white noise of variance s^2 gives differences of variance 2 s^2, a smooth error almost
@@ -435,6 +470,7 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
         c = c / np.maximum(c.sum(axis=0, keepdims=True), 1e-300)
         bound = (np.sqrt(c) * sig_s[:, None]).sum(axis=0) / np.sqrt(np.maximum(lam_b, 1e-12))
         xi_kept = np.where(np.abs(xi) > st.bias_margin * bound, xi, 0.0)
+        kept_basis = U[:, xi_kept != 0]
         n_kept = int(np.count_nonzero(xi_kept))
         x = U @ xi_kept
         for k in hidx:
@@ -444,6 +480,14 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
         sig_sys = float(np.degrees(sig_sys))
     resid1 = float(np.degrees(np.sqrt(np.nanmean(res.errors_rad[ok] ** 2))))
     h_deg = float(np.degrees(x[-1]))
+    guard_on = bool(np.isfinite(sig_sys))
+    heading_note = (f"turned only by the common calibration-pose heading {h_deg:+.2f} deg (seen through the legs)"
+                    if abs(h_deg) >= _CHANGED_DEG else "")
+
+    def own_dof(B, a):   # directions of sensor a's own rotation that the columns of B span
+        blk = B[3 * a:3 * a + 3]
+        return int(np.linalg.matrix_rank(blk, tol=0.3)) if blk.size else 0
+
     sr = {}
     for s in all_sensors:
         if s in low_data:
@@ -451,23 +495,42 @@ def refine_mountings(model: Model, table: ImuTable, calibration: Calibration, se
             continue
         k = sensors.index(s)
         rot = np.degrees(E[k] @ x)
-        if not np.any(rot) and (s in refinable or k in hidx) and n_kept < n_obs:
-            sr[s] = SensorRefinement(s, np.zeros(3), 0.0, 0, False,
-                                     f"no observed direction of it clears {st.bias_margin:g} x the bias the unexplained "
-                                     f"time-correlated residual ({sig_sys:.3f} deg) could cause: static mounting kept")
-        elif s in refinable:
-            a = ridx.index(k)
-            blk = basis[3 * a:3 * a + 3]
-            js = [j.name for j in excited if s in (j.parent_sensor, j.child_sensor)]
-            sr[s] = SensorRefinement(s, rot, float(np.linalg.norm(rot)),
-                                     int(np.linalg.matrix_rank(blk, tol=0.3)) if blk.size else 0, True,
-                                     f"observed through {', '.join(js)}; includes the common heading {h_deg:+.2f} deg")
-        elif k in hidx and abs(h_deg) > 0:
-            sr[s] = SensorRefinement(s, rot, float(np.linalg.norm(rot)), 0, True,
-                                     f"the common calibration-pose heading {h_deg:+.2f} deg only (seen through the "
-                                     f"legs); its own mounting is unobservable ({reasons.get(s, '')})")
+        ang = float(np.linalg.norm(rot))
+        changed = ang >= _CHANGED_DEG
+        if not changed:
+            rot, ang = np.zeros(3), 0.0
+        if s not in refinable:   # the structural reason first: nothing of its own mounting is observable
+            sr[s] = SensorRefinement(s, rot, ang, 0, changed,
+                                     reasons.get(s, "not refined") + ("; " + heading_note if changed and heading_note
+                                                                      else "; static mounting kept"))
+            continue
+        a = ridx.index(k)
+        n_o, n_k = own_dof(basis, a), own_dof(kept_basis, a)
+        held = n_k == 0 and guard_on and sig_sys >= 0.0005   # the bias guard held every direction of it
+        if not changed:
+            n_k = 0   # estimated, but nothing to apply
+        js = [j.name for j in excited if s in (j.parent_sensor, j.child_sensor)]
+        if n_k > 0:
+            why = (f"observed through {', '.join(js)}"
+                   + (f"; includes the common heading {h_deg:+.2f} deg" if abs(h_deg) >= _CHANGED_DEG else ""))
+        elif n_o == 0:
+            why = f"joint(s) {', '.join(js)} observe no direction of its own mounting"
+        elif held:
+            why = (f"none of its {n_o} observed directions clears {st.bias_margin:g} x the bias the unexplained "
+                   f"time-correlated residual ({sig_sys:.3f} deg) could cause")
         else:
-            sr[s] = SensorRefinement(s, np.zeros(3), 0.0, 0, False, reasons.get(s, "not refined"))
+            why = (f"observed through {', '.join(js)}; the movement shows no error in its {n_o} observed "
+                   f"direction(s) (< {_CHANGED_DEG:g} deg)")
+        if n_k == 0:
+            why += "; " + heading_note if changed and heading_note else "; static mounting kept"
+        sr[s] = SensorRefinement(s, rot, ang, n_o, changed, why, n_k)
+    if not any(v.refined for v in sr.values()):
+        # nothing moved by a displayable amount: the static mountings, exactly, and said so
+        new = dataclasses.replace(calibration, notes=list(calibration.notes))
+        out = MovementRefinement(new, False, sr, joints, resid0, resid0, window, int(idx.size), it, notes,
+                                 sig_sys, n_kept, n_obs)
+        new.refinement = out.record()
+        return out
     new = dataclasses.replace(calibration, R_body_sensor={**calibration.R_body_sensor, **R_cur},
                               notes=list(calibration.notes))
     out = MovementRefinement(new, True, sr, joints, resid0, resid1, window, int(idx.size), it, notes,
