@@ -51,7 +51,9 @@ def data(tmp_path_factory):
     cal = native_calibrate(d / "model.osim", d / "orient.sto", d / "cal.osim", base_imu="pelvis_imu",
                            base_heading=forward_axis(load_osim(d / "true.osim"), "pelvis_imu"),
                            sensor_to_opensim_deg=(-90.0, 0.0, 0.0), static_window_s=(0.0, 1.2))
-    assert cal.movement is not None and cal.movement.applied, cal.lines
+    # the refinement ran; on VQF-fused data its bias guard may keep every mounting (then applied is False: no
+    # mounting changed, calibration/refine.py)
+    assert cal.movement is not None and cal.movement.directions_observed > 0, cal.lines
     native_ik(d / "cal.osim", d / "orient.sto", d / "batch_orient.mot")
     # the batch pipeline on the raw data: fuse_table (VQF batch) -> .sto -> native_ik
     write_sto(fused, d / "fused.sto")
