@@ -238,8 +238,13 @@ def test_calibration_shows_the_movement_refinement(run_dir, tmp_path):
     ref = read_calibration_record(res / "model_calibrated.osim")["refinement"]   # imukin run refines by default
     cal = page[page.index('<section id="calibration">'):page.index('<section id="provenance">')]
     w = ref["window_s"]
-    assert f"Applied over {w[0]:.2f}–{w[1]:.2f} s ({ref['n_frames']} frames" in cal
-    assert f"{ref['residual_before_deg']:.3f} → {ref['residual_after_deg']:.3f} deg" in cal
+    # applied only when a mounting changed: on fused data the bias guard may keep every one (calibration/refine.py)
+    if ref["applied"]:
+        assert f"Applied over {w[0]:.2f}–{w[1]:.2f} s ({ref['n_frames']} frames" in cal
+        assert f"{ref['residual_before_deg']:.3f} → {ref['residual_after_deg']:.3f} deg" in cal
+    else:
+        assert not any(v["refined"] for v in ref["sensors"].values())
+        assert f"Not applied over {w[0]:.2f}–{w[1]:.2f} s: the static calibration is kept." in cal
     assert len(ref["sensors"]) == 8
     for name, v in ref["sensors"].items():
         assert (f"<td>{name}</td><td>{'refined' if v['refined'] else 'kept'}</td><td>{v['angle_deg']:.2f}</td>"
