@@ -121,3 +121,18 @@ def test_cli_calibrate_warning_on_stderr_not_stdout(trial_dir, capsys):
     assert code == 0, err
     assert "femurr_imu (closest valid name: femur_r_imu)" in err and "warning:" in err
     assert "warning:" not in out and "femurr_imu" not in out and "calibrated" in out
+
+
+def test_cli_negative_base_heading_axis_as_a_separate_word(trial_dir, capsys):
+    """``--base-heading -z`` (as the help lists it) is the same as ``--base-heading=-z``; argparse alone took
+    ``-z`` for an option and refused it."""
+    d, _ = trial_dir
+    outs = []
+    for form in (["--base-heading", "-z"], ["--base-heading=-z"]):
+        o = d / f"neg_{len(form)}.osim"
+        code = main(["calibrate", "--model", str(d / "model.osim"), "--orientations", str(d / "o.sto"), "-o", str(o),
+                     "--sensor-to-opensim", "-90", "0", "0", "--base-imu", "pelvis_imu", *form, "--overwrite"])
+        assert code == 0, capsys.readouterr().err
+        outs.append(o.read_text())
+    assert outs[0] == outs[1]
+    assert "axis -z" in capsys.readouterr().out

@@ -647,6 +647,20 @@ def _interrupted_lines(signum: int, log) -> list[str]:
     return lines
 
 
+def _negative_axis_values(argv: list[str]) -> list[str]:
+    """``--base-heading -z`` as ``--base-heading=-z``: argparse takes a value starting with ``-`` for an option."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == "--base-heading" and i + 1 < len(argv) and argv[i + 1] in ("-x", "-y", "-z"):
+            out.append(f"--base-heading={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv=None) -> int:
     from imukin.io.files import track_outputs
     prev_term = signal.getsignal(signal.SIGTERM)
@@ -656,7 +670,7 @@ def main(argv=None) -> int:
     try:
         with track_outputs() as log:
             try:
-                args = build_parser().parse_args(argv)
+                args = build_parser().parse_args(_negative_axis_values(sys.argv[1:] if argv is None else list(argv)))
                 warnings.showwarning = _show_warning
                 label = " ".join(x for x in (args.command, getattr(args, "tool", None), getattr(args, "bench", None),
                                              getattr(args, "predict_cmd", None), getattr(args, "markers_cmd", None)) if x)
