@@ -129,13 +129,15 @@ def test_native_cli_writes_nan_and_says_so(walk, method, capsys):
     out = d / f"ik_{method}.mot"
     assert main(["ik", "--model", str(d / "m.osim"), "--orientations", str(sto), "--time", "0", "0.9",
                  "-o", str(out), "--method", method, "--overwrite"]) == 0
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.err   # warnings go to stderr; stdout holds only the summary
     mot = read_mot(out)
     bad = np.isnan(mot.values).all(axis=1)
     assert np.flatnonzero(bad).tolist() == list(range(20, 25)) + list(range(30, 40))
     assert not np.isnan(mot.values[~bad]).any()
     assert "15 of 46 frame(s) not solved (NaN in the output)" in text
     assert "tibia_r_imu has no data on 10 more frame(s)" in text
+    assert "warning:" not in cap.out and "46 frames" in cap.out
 
 
 @pytest.mark.parametrize("solver", ["exact", "opensense"])
@@ -149,9 +151,11 @@ def test_opensense_cli_writes_nan_and_says_so(walk, solver, capsys):
 <results_directory>res_{solver}</results_directory></IMUInverseKinematicsTool></OpenSimDocument>
 """)
     assert main(["opensense", "ik", str(setup), "--solver", solver]) == 0
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.err   # warnings go to stderr; stdout holds only the summary
     mot = read_mot(d / f"res_{solver}" / f"ik_{sto.stem}.mot")
     bad = np.isnan(mot.values).all(axis=1)
     assert np.flatnonzero(bad).tolist() == list(range(20, 25)) + list(range(30, 40))
     assert "15 of 46 frame(s) not solved (NaN in the output)" in text
     assert f"no sensor has data on 5 frame(s)" in text
+    assert "warning:" not in cap.out and "46 frames" in cap.out
