@@ -10,7 +10,7 @@ optionally each sensor's heading wandering by up to 3 deg (magnetic disturbance)
 the movement, mean over the seeds.
 
 Usage: nice .venv/bin/python benchmarks/bench_calibration.py [--seeds 10] [--mispose 0 3 6]
-       [--motions walking sit-to-stand] [--mag 0 3] [--axes-only]
+       [--motions walking sit-to-stand] [--mag 0 3] [--axes-only] [--observable]
        nice .venv/bin/python benchmarks/bench_calibration.py --sixd [--seeds 10] [--motions walking sit-to-stand]
 """
 
@@ -32,6 +32,7 @@ import tests.calibration.mispose as M  # noqa: E402
 DATA = ROOT.parent / "shared" / "data" / "dual_imu_joint"
 METHODS = ("static", "static+heading", "static+heading+movement", "opensense-by-hand")
 BOUND = "bound: leg mountings exact"
+OBSERVABLE = "observable part exact"
 LEG_BODIES = ("femur", "tibia", "talus", "calcn", "toes")
 
 
@@ -59,8 +60,25 @@ def leg_oracle(model, motion, table, cal):
     return M.rmse(M.solve(model, table, dataclasses.replace(cal, R_body_sensor=R_bs)), motion)
 
 
-def scenario(truth, model, motion, mis, mag, seeds):
-    acc = {m: [] for m in (*METHODS, BOUND)}
+def observable_oracle(model, truth, motion, table, cal, mis, mag, seed):
+    """RMSE per coordinate with the observable part of every mounting error exact: the refinement run on the
+    same trial without noise and without the bias guard (which then finds that part exactly), its correction
+    applied to ``cal`` (static + heading of the noisy trial). The best any estimate of the observable part can do."""
+    import dataclasses
+
+    from imukin.calibration import CalibrationSettings, refine_heading
+    from imukin.calibration.refine import RefineSettings, refine_mountings
+    st = CalibrationSettings(M.SO, "pelvis_imu", "x", heading="horizontal", static_window_s=(0.0, 1.5))
+    clean = M.data(truth, motion, mispose_deg=mis, seed=seed, mag_deg=mag, noise_deg=0.0)
+    hc = refine_heading(model, clean, st).calibration
+    rc = refine_mountings(model, clean, hc, settings=RefineSettings(bias_margin=0),
+                          static_window_s=st.static_window_s).calibration
+    R = {s: cal.R_body_sensor[s] @ (hc.R_body_sensor[s].T @ rc.R_body_sensor[s]) for s in cal.R_body_sensor}
+    return M.rmse(M.solve(model, table, dataclasses.replace(cal, R_body_sensor=R)), motion)
+
+
+def scenario(truth, model, motion, mis, mag, seeds, observable=False):
+    acc = {m: [] for m in (*METHODS, BOUND, *((OBSERVABLE,) if observable else ()))}
     t = time.perf_counter()
     for seed in range(seeds):
         tab = M.data(truth, motion, mispose_deg=mis, seed=seed, mag_deg=mag)
@@ -69,12 +87,15 @@ def scenario(truth, model, motion, mis, mag, seeds):
         for m in METHODS:
             acc[m].append(out[m][0])
         acc[BOUND].append(leg_oracle(model, motion, tab, out["static+heading"][1]))
+        if observable:
+            acc[OBSERVABLE].append(observable_oracle(model, truth, motion, tab, out["static+heading"][1], mis, mag,
+                                                     seed))
     return {m: np.mean(v, axis=0) for m, v in acc.items()}, (time.perf_counter() - t) / seeds
 
 
 def table(res, title):
     ref = res["opensense-by-hand"]
-    cols = (*METHODS, BOUND)
+    cols = (*METHODS, BOUND, *((OBSERVABLE,) if OBSERVABLE in res else ()))
     lines = [f"\n{title}\n", "| coordinate | " + " | ".join(cols) + " | movement - OpenSense |",
              "|---|" + "---|" * (len(cols) + 1)]
     for k, j in enumerate(M.JOINTS):
@@ -146,6 +167,8 @@ def main():
     ap.add_argument("--motions", nargs="+", default=["walking", "sit-to-stand"])
     ap.add_argument("--mag", type=float, nargs="+", default=[0.0, 3.0])
     ap.add_argument("--axes-only", action="store_true")
+    ap.add_argument("--observable", action="store_true",
+                    help="also the column 'observable part exact' (one more refinement per seed, on noise-free data)")
     ap.add_argument("--sixd", action="store_true", help="only the whole-body 6D vs 9D comparison")
     a = ap.parse_args()
     if a.sixd:
@@ -164,7 +187,7 @@ def main():
         motion = motions[mname]()
         for mis in a.mispose:
             for mag in a.mag:
-                res, per = scenario(truth, model, motion, mis, mag, a.seeds)
+                res, per = scenario(truth, model, motion, mis, mag, a.seeds, a.observable)
                 title = (f"{mname}, mis-pose {mis:g} deg, noise 1 deg/axis, magnetic heading wander {mag:g} deg; "
                          f"RMSE [deg], mean of {a.seeds} seeds ({per:.1f} s per seed for all four)")
                 print("\n".join(table(res, title)), flush=True)
