@@ -431,9 +431,8 @@ def _trial_dir(out: Path) -> Path:
 def test_report_reads_a_batch_trial_folder(batch_out, tmp_path):
     import tomllib
 
-    from imukin.apps.runrecord import file_digest
+    from imukin.io.files import file_digest
     from imukin.report import find_results
-    from imukin.report.inputs import _digest
     trial = _trial_dir(batch_out)
     inp = find_results(trial)
     (cal,) = (batch_out / "sub-01" / "calibration").glob("*_calibrated.osim")   # the layout docs/batch.md states
@@ -441,7 +440,8 @@ def test_report_reads_a_batch_trial_folder(batch_out, tmp_path):
     assert inp.errors == trial / f"ik_{trial.name}_orientationErrors.sto"
     study = batch_out.parent / "root" / "study.toml"
     assert inp.config == study and inp.settings == {"study subject": "sub-01", "trial": trial.name}
-    assert _digest(cal) == file_digest(cal)       # the trial record's digest, computed as imukin batch does
+    rec = json.loads((trial / "imukin-batch-trial.json").read_text())
+    assert rec["inputs"]["calibrated model"] == file_digest(cal)   # the digest the report checks is the record's
     out = tmp_path / "r.html"
     code, so, e = cli("report", trial, "-o", out)
     assert code == 0, e

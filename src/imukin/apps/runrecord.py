@@ -15,27 +15,12 @@ from pathlib import Path
 from typing import Callable
 
 from imukin.errors import ConfigError
-from imukin.io.files import add_interruption_hint, atomic_write_text, check_outputs
+from imukin.io.files import add_interruption_hint, atomic_write_text, check_outputs, file_digest
 
 __all__ = ["MANIFEST", "Stage", "Manifest", "file_digest", "settings_digest", "why_redo", "run_stages"]
 
 MANIFEST = "imukin-run.json"
 _MANIFEST_VERSION = 1
-
-
-def file_digest(path: Path) -> str:
-    """SHA-256 of a file, or of a folder's regular files (names and contents, not recursive: a reader's folder)."""
-    h = hashlib.sha256()
-    files = [path] if path.is_file() else sorted(
-        f for f in path.iterdir() if f.is_file() and not f.name.startswith("."))
-    for f in files:
-        if path.is_dir():
-            h.update(f.name.encode() + b"\0")
-        with open(f, "rb") as fh:
-            while chunk := fh.read(1 << 20):
-                h.update(chunk)
-        h.update(b"\0")
-    return h.hexdigest()
 
 
 def settings_digest(settings: dict) -> str:

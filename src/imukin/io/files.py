@@ -10,6 +10,7 @@ records what was planned and finished (the CLI's message when interrupted).
 from __future__ import annotations
 
 import contextvars
+import hashlib
 import os
 import signal
 import tempfile
@@ -413,3 +414,18 @@ class AtomicTextWriter:
 def _unlink_if_there(tmp) -> None:
     if os.path.exists(tmp):
         os.unlink(tmp)
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file, or of a folder's regular files (names and contents, not recursive: a reader's folder)."""
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(
+        f for f in path.iterdir() if f.is_file() and not f.name.startswith("."))
+    for f in files:
+        if path.is_dir():
+            h.update(f.name.encode() + b"\0")
+        with open(f, "rb") as fh:
+            while chunk := fh.read(1 << 20):
+                h.update(chunk)
+        h.update(b"\0")
+    return h.hexdigest()

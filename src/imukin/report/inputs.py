@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from imukin.errors import InputError
+from imukin.io.files import file_digest
 
 __all__ = ["ReportInputs", "find_results", "RUN_RECORD"]
 
@@ -180,16 +180,6 @@ def find_results(folder, chain: str = "auto", *, motion=None, model=None) -> Rep
     return inp
 
 
-def _digest(path: Path) -> str:
-    """SHA-256 of one file as imukin batch records it (imukin.apps.runrecord.file_digest: contents, then a 0)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(1 << 20):
-            h.update(chunk)
-    h.update(b"\0")
-    return h.hexdigest()
-
-
 def _batch_trial(folder: Path, model=None) -> ReportInputs:
     """An ``imukin batch`` trial folder: its record's ``ik_<trial>.mot`` and errors, the subject's calibrated
     model (``../calibration``, named by that folder's record) checked against the digest the trial recorded, and
@@ -227,7 +217,7 @@ def _batch_trial(folder: Path, model=None) -> ReportInputs:
                              hint="rerun `imukin batch`, or name the model with --model")
         osim = found[0]
         want = (rec.get("inputs") or {}).get("calibrated model")
-        if want and _digest(osim) != want:
+        if want and file_digest(osim) != want:
             raise InputError(f"{osim.name} changed since the trial {job} ran (its calibration was redone, the "
                              "trial not): the report would show a calibration the IK did not use", path=osim,
                              hint="rerun `imukin batch STUDY -o OUT` (it redoes the trial), or name the model "
