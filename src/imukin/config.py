@@ -169,12 +169,7 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
     # them too, but only when the calibration runs: after the fusion, or on every worker of a batch)
     for key, allowed, fold in (("base_heading", BASE_HEADINGS, str.lower), ("heading", HEADING_METHODS, None),
                                ("refine", REFINE_MODES, None)):
-        v = cfg.get("calibration", {}).get(key)
-        if v is not None and (fold(v) if fold else v) not in allowed:
-            near = difflib.get_close_matches(v, allowed, n=1)
-            raise ConfigError(f"[calibration] {key} = {v!r} is not one of {', '.join(map(repr, allowed))}", path=path,
-                              line=_key_line(text, key, "calibration"),
-                              hint=f"did you mean {near[0]!r}?" if near else None)
+        _check_choice(cfg, "calibration", key, allowed, path, text, fold=fold, quoted=True)
     ref = cfg.get("calibration", {}).get("refine")
     rw = cfg.get("calibration", {}).get("refine_window_s")
     if rw is not None and not rw[0] < rw[1]:
@@ -186,11 +181,7 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
     # settings that would otherwise fail only in their stage, after the earlier stages had written their files
     from imukin.methods import FUSION_METHODS, IK_ESTIMATORS as IK_METHODS
     for sec, key, allowed in (("ik", "method", (*IK_METHODS, "opensense")), ("fusion", "method", FUSION_METHODS)):
-        v = cfg.get(sec, {}).get(key)
-        if v is not None and v not in allowed:
-            near = difflib.get_close_matches(v, allowed, n=1)
-            raise ConfigError(f"[{sec}] {key} = {v!r} is not one of {', '.join(allowed)}", path=path,
-                              line=_key_line(text, key, sec), hint=f"did you mean {near[0]!r}?" if near else None)
+        _check_choice(cfg, sec, key, allowed, path, text)
     for sec, key in (("ik", "time_s"), ("calibration", "static_window_s"), ("markers", "time_s")):
         v = cfg.get(sec, {}).get(key)
         if v is not None and not v[0] < v[1]:
@@ -201,6 +192,16 @@ def check_config(cfg: dict, path, text: str | None = None) -> dict:
         check_angle_unit(so, "deg", what="[calibration] sensor_to_opensim_deg", path=path)
     cfg["_base"] = path.parent
     return cfg
+
+
+def _check_choice(cfg: dict, sec: str, key: str, allowed, path, text, fold=None, quoted: bool = False) -> None:
+    """``[sec] key`` is one of ``allowed`` (after ``fold``), else a ConfigError with its line and the closest."""
+    v = cfg.get(sec, {}).get(key)
+    if v is None or (fold(v) if fold else v) in allowed:
+        return
+    near = difflib.get_close_matches(v, allowed, n=1)
+    raise ConfigError(f"[{sec}] {key} = {v!r} is not one of {', '.join(map(repr, allowed) if quoted else allowed)}",
+                      path=path, line=_key_line(text, key, sec), hint=f"did you mean {near[0]!r}?" if near else None)
 
 
 def _key_line(text: str | None, key: str, section: str | None = None) -> int | None:
